@@ -1,0 +1,191 @@
+"""The ``nlosnet`` command line.
+
+Errors in the user's input (a bad file, a missing field, a wrong shape) are printed as one
+line naming the file and the field, and the command exits with status 2; ``--debug`` shows the
+traceback instead. Logs go to stderr through :mod:`logging` (``-v`` for more, ``-q`` for less).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from nlosnet._version import __version__
+from nlosnet.errors import NlosError
+
+log = logging.getLogger("nlosnet")
+
+EXIT_USAGE = 2
+
+
+# ---------------------------------------------------------------------- commands
+def _fmt_range(lo: float, hi: float, unit: str = "m") -> str:
+    return f"[{lo:.4g}, {hi:.4g}] {unit}"
+
+
+def format_summary(path: str, fmt: str, s: dict) -> str:
+    """Human-readable text of :meth:`Capture.summary`."""
+    ext = s["wall_extent_m"]
+    lines = [
+        f"file:          {path}",
+        f"format:        {fmt}",
+        f"kind:          {s['kind']}",
+        f"shape:         {tuple(s['shape'])}  ({s['dtype']})",
+        f"bin width:     {s['delta_t_m'] * 1e3:.4g} mm of path ({s['delta_t_ps']:.4g} ps)",
+        f"time window:   {_fmt_range(*s['time_window_m'])} of path, {s['n_bins']} bins",
+    ]
+    if "depth_window_m" in s:
+        lines.append(f"depth window:  {_fmt_range(*s['depth_window_m'])} (confocal, path / 2)")
+    lines += [
+        f"wall extent:   x {_fmt_range(*ext['x'])}, y {_fmt_range(*ext['y'])}, "
+        f"z {_fmt_range(*ext['z'])}",
+        f"total counts:  {s['total_counts']:.6g}",
+    ]
+    if s.get("volume_bounds_m") is not None:
+        lo, hi = s["volume_bounds_m"]
+        lines.append("hidden volume: " + ", ".join(
+            f"{a} {_fmt_range(lo[i], hi[i])}" for i, a in enumerate("xyz")))
+    return "\n".join(lines)
+
+
+def cmd_info(args) -> int:
+    from nlosnet.io import DatasetFile, detect_format, read_capture
+
+    fmt = detect_format(args.file)
+    if fmt == "nlosnet-dataset":
+        with DatasetFile(args.file) as ds:
+            summary = ds.summary()
+            cap = ds.capture(args.index)
+        if args.json:
+            print(json.dumps({"file": str(args.file), "format": fmt, "dataset": summary,
+                              "sample": cap.summary()}, indent=2))
+        else:
+            print(f"dataset:       {summary['n_samples']} samples, fields "
+                  f"{', '.join(summary['fields'])}")
+            print(format_summary(args.file, fmt, cap.summary()) + f"\n(sample {args.index})")
+        return 0
+    cap = read_capture(args.file)
+    summary = cap.summary()
+    if args.json:
+        print(json.dumps({"file": str(args.file), "format": fmt, **summary,
+                          "layout": cap.metadata.get("layout")}, indent=2))
+    else:
+        print(format_summary(args.file, fmt, summary))
+        layout = cap.metadata.get("layout")
+        if layout:
+            print(f"on load:       {json.dumps(layout)}")
+    return 0
+
+
+def cmd_convert(args) -> int:
+    from nlosnet.io import detect_format, read_capture, write_capture
+
+    src, dst = Path(args.input), Path(args.output)
+    if src.resolve() == dst.resolve():
+        raise NlosError(f"{dst}: output would overwrite the input")
+    fmt = detect_format(src)
+    cap = read_capture(src, index=args.index)
+    cap.metadata["converted_from"] = {"file": src.name, "format": fmt}
+    write_capture(dst, cap)
+    layout = cap.metadata.get("layout")
+    what = f" (on load: {json.dumps(layout)})" if layout else " (transient unchanged)"
+    log.info("wrote %s from %s file %s%s", dst, fmt, src, what)
+    print(f"{src} ({fmt}) -> {dst} (nlosnet){what}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    import time
+
+    from nlosnet.default_scene import DEFAULT_CONFIG, render_scene, scene_ground_truth
+    from nlosnet.io import write_capture
+    from nlosnet.io.recon import write_reconstruction
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    cap = render_scene(photons_per_point=args.photons)
+    log.info("rendered the built-in scene in %.2f s", time.perf_counter() - t0)
+    cap_path = write_capture(out / "default_scene.h5", cap)
+    depth, mask, albedo = scene_ground_truth()
+    write_reconstruction(out / "default_scene_gt.h5", depth, mask, albedo,
+                         method="ground_truth", runtime_s=None,
+                         metadata={"scene": cap.metadata["scene"]})
+    print(f"demo: rendered the built-in hidden scene ({DEFAULT_CONFIG.n_points}x"
+          f"{DEFAULT_CONFIG.n_points} confocal scan, {DEFAULT_CONFIG.n_bins} bins) -> "
+          f"{cap_path}")
+    print(f"demo: ground truth -> {out / 'default_scene_gt.h5'}")
+    print()
+    return cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=0))
+
+
+# ---------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nlosnet",
+        description="Non-line-of-sight imaging: captures, simulation, reconstruction, models.")
+    parser.add_argument("--version", action="version", version=f"nlosnet {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("info", help="summarise a capture or dataset file",
+                       description="Print kind, shape, bin width, time window, wall extent and "
+                                   "total counts of a capture in any supported format.")
+    p.add_argument("file", help="capture file (nlosnet, y-tal, Zaragoza HDF5, Stanford .mat)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("convert", help="convert a capture to nlosnet's HDF5 format",
+                       description="Read a capture in any supported format and write it in "
+                                   "nlosnet's HDF5 format (atomically).")
+    p.add_argument("input", help="capture file in any supported format")
+    p.add_argument("output", help="output .h5 file")
+    p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
+    p.set_defaults(func=cmd_convert)
+
+    p = sub.add_parser("demo", help="render the built-in default scene and summarise it",
+                       description="Render the built-in hidden scene with the three-bounce "
+                                   "forward model to a capture file (default configuration), "
+                                   "write its ground truth, and summarise the capture.")
+    p.add_argument("--out", default="demo", help="output folder (default: demo)")
+    p.add_argument("--photons", type=float, default=1e4,
+                   help="mean expected counts per scan point (default 1e4)")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def _setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s",
+                        stream=sys.stderr, force=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``nlosnet`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_logging(args.verbose, args.quiet)
+    func: Callable = args.func
+    try:
+        return int(func(args) or 0)
+    except KeyboardInterrupt:
+        print("nlosnet: interrupted", file=sys.stderr)
+        return 130
+    except (NlosError, OSError, ValueError) as exc:
+        if args.debug:
+            raise
+        msg = str(exc).replace("\n", " ")
+        print(f"nlosnet {args.command}: error: {msg}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,147 @@
+"""The default capture configuration and a built-in hidden scene rendered with the forward model.
+
+The default configuration (``conventions.md``): confocal, a 1 m x 1 m wall region centred at
+the origin, 32 x 32 scan points, 256 bins of 1 cm, ``t_start = 0``, hidden objects within
+z in [0.3, 1.2] m.
+
+The built-in scene is a set of Lambertian rectangles parallel to the wall, facing it: a "T"
+at z = 0.55 m and a square at z = 0.85 m. It is rendered by the discretised three-bounce model
+of :mod:`baselines.forward` (wall and hidden-surface cosines on), with each rectangle sampled
+by point voxels on a 1/64 m grid, and its exact ground truth (depth, mask, albedo) is computed
+on the scan grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nlosnet.capture import Capture
+from nlosnet.grids import pixel_centres, wall_grid
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """Geometry of a capture: wall side (m), scan points per side, bins, bin width (m)."""
+
+    kind: str = "confocal"
+    wall_size: float = 1.0
+    n_points: int = 32
+    n_bins: int = 256
+    delta_t: float = 0.01
+    t_start: float = 0.0
+    z_min: float = 0.3
+    z_max: float = 1.2
+
+    def template(self, transient=None) -> Capture:
+        """A :class:`Capture` with this geometry (zero transient unless one is given)."""
+        if transient is None:
+            transient = np.zeros((self.n_bins, self.n_points, self.n_points), np.float32)
+        half = self.wall_size / 2
+        return Capture(
+            transient=transient, kind=self.kind,
+            sensor_grid_xyz=wall_grid(self.wall_size, self.n_points),
+            delta_t=self.delta_t, t_start=self.t_start,
+            volume_bounds=np.array([[-half, -half, self.z_min], [half, half, self.z_max]]),
+        )
+
+
+DEFAULT_CONFIG = CaptureConfig()
+
+# (x_min, x_max, y_min, y_max, z, albedo); y up, x to the right, as seen in figures
+DEFAULT_SCENE = (
+    (-0.30, 0.10, 0.14, 0.26, 0.55, 0.9),   # T: bar
+    (-0.16, -0.04, -0.28, 0.14, 0.55, 0.9),  # T: stem
+    (0.14, 0.34, -0.32, -0.12, 0.85, 0.6),   # square
+)
+
+
+def scene_ground_truth(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG):
+    """Depth, mask and albedo ``(H, W)`` of rectangles parallel to the wall.
+
+    The ray from each wall pixel centre along +z hits the nearest rectangle that contains
+    the pixel's (x, y).
+    """
+    xs = pixel_centres(config.wall_size, config.n_points)
+    ys = pixel_centres(config.wall_size, config.n_points)
+    gy, gx = np.meshgrid(ys, xs, indexing="ij")
+    depth = np.full(gx.shape, np.inf)
+    albedo = np.zeros(gx.shape)
+    for x0, x1, y0, y1, z, a in rects:
+        hit = (gx >= x0) & (gx < x1) & (gy >= y0) & (gy < y1) & (z < depth)
+        depth[hit], albedo[hit] = z, a
+    mask = np.isfinite(depth)
+    depth[~mask] = 0.0
+    return depth.astype(np.float32), mask, albedo.astype(np.float32)
+
+
+def render_scene(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG,
+                 samples_per_m: int = 64, photons_per_point: float | None = 1e4,
+                 dtype="float64") -> Capture:
+    """Render rectangles parallel to the wall with the three-bounce forward model.
+
+    Parameters
+    ----------
+    rects : sequence of tuple
+        ``(x_min, x_max, y_min, y_max, z, albedo)`` per rectangle (facing the wall).
+    config : CaptureConfig
+        Capture geometry.
+    samples_per_m : int
+        Point samples per metre along x and y on each rectangle.
+    photons_per_point : float, optional
+        Scale so that the mean over scan points of the total expected count is this
+        (radiometry between points is kept); ``None`` keeps the operator's units.
+    dtype : str
+        Torch dtype name for the computation.
+
+    Returns
+    -------
+    Capture
+        The noise-free transient (float32), with the scene in ``metadata['scene']``.
+    """
+    import torch
+
+    from baselines import ThreeBounceOperator, VoxelGrid
+
+    half = config.wall_size / 2
+    n_xy = int(round(config.wall_size * samples_per_m))
+    zs = sorted({r[4] for r in rects})
+    # one voxel plane per rectangle depth, a fine (x, y) grid over the wall region
+    vox = VoxelGrid(
+        x=torch.as_tensor(pixel_centres(config.wall_size, n_xy)),
+        y=torch.as_tensor(pixel_centres(config.wall_size, n_xy)),
+        z=torch.as_tensor(np.array(zs, dtype=np.float64)),
+    )
+    cell = (config.wall_size / n_xy) ** 2
+    rho = np.zeros(vox.shape)
+    vx, vy = vox.x.numpy(), vox.y.numpy()
+    gy, gx = np.meshgrid(vy, vx, indexing="ij")
+    covered = np.zeros(gx.shape, bool)
+    for x0, x1, y0, y1, z, a in sorted(rects, key=lambda r: r[4]):
+        inside = (gx >= x0) & (gx < x1) & (gy >= y0) & (gy < y1) & ~covered
+        rho[zs.index(z)][inside] = a * cell
+        covered |= inside
+    normals = torch.zeros(*vox.shape, 3, dtype=torch.float64)
+    normals[..., 2] = -1.0
+    tmpl = config.template()
+    op = ThreeBounceOperator(
+        config.kind, torch.as_tensor(tmpl.sensor_grid_xyz), vox, config.n_bins,
+        config.delta_t, config.t_start, wall_cosines=True, voxel_normals=normals)
+    tdtype = getattr(torch, dtype)
+    with torch.no_grad():
+        y = op.A(torch.as_tensor(rho, dtype=tdtype)[None])[0].double().numpy()
+    scale = 1.0
+    if photons_per_point is not None:
+        per_point = y.sum(axis=0).mean()
+        scale = photons_per_point / per_point if per_point > 0 else 1.0
+        y = y * scale
+    meta = {
+        "scene": {"rectangles": [list(r) for r in rects], "facing": "-z (towards the wall)"},
+        "renderer": "baselines.ThreeBounceOperator (wall and surface cosines)",
+        "photons_per_point": photons_per_point,
+        "noise": "none",
+        "sampling_m": config.wall_size / n_xy,
+        "wall_region_m": [[-half, half], [-half, half]],
+    }
+    return tmpl.replace(transient=y.astype(np.float32), metadata=meta)

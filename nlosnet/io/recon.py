@@ -1,0 +1,74 @@
+"""Reconstruction files: depth, mask and albedo maps on the capture's sensor grid.
+
+HDF5 with datasets ``depth``, ``mask``, ``albedo`` (each ``(H, W)``, image order, on the
+capture's own sensor grid at full resolution), optionally ``volume (Z, H, W)`` and
+``volume_z (Z,)``; attributes ``method``, ``runtime_s`` (wall time of the reconstruction
+itself, without file I/O), ``package_version`` and ``metadata`` (JSON). Written atomically.
+Ground-truth maps use the same layout with ``method = "ground_truth"``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from nlosnet._version import __version__
+from nlosnet.errors import CaptureError
+from nlosnet.io.atomic import atomic_path
+from nlosnet.io.h5util import open_h5, read_array
+
+MAPS = ("depth", "mask", "albedo")
+
+
+def write_reconstruction(path, depth, mask, albedo, *, method: str, runtime_s: float | None,
+                         volume=None, volume_z=None, metadata: dict | None = None) -> Path:
+    """Write a reconstruction file (see the module docstring); returns its path."""
+    import h5py
+
+    depth = np.asarray(depth, np.float32)
+    albedo = np.asarray(albedo, np.float32)
+    mask = np.asarray(mask, bool)
+    if depth.ndim != 2 or albedo.shape != depth.shape or mask.shape != depth.shape:
+        raise CaptureError(f"depth, mask and albedo must share one (H, W) shape, got "
+                           f"{depth.shape}, {mask.shape}, {albedo.shape}", field="depth")
+    for name, arr in (("depth", depth), ("albedo", albedo)):
+        if not np.isfinite(arr).all():
+            raise CaptureError("contains NaN or Inf", field=name)
+    path = Path(path)
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+        h5["depth"], h5["mask"], h5["albedo"] = depth, mask, albedo
+        if volume is not None:
+            vol = np.asarray(volume, np.float32)
+            if vol.ndim != 3 or vol.shape[1:] != depth.shape:
+                raise CaptureError(f"expected (Z, H, W) with (H, W) = {depth.shape}, got "
+                                   f"{vol.shape}", field="volume")
+            h5.create_dataset("volume", data=vol, compression="gzip", compression_opts=4)
+            if volume_z is not None:
+                h5["volume_z"] = np.asarray(volume_z, np.float64)
+        h5.attrs["method"] = method
+        h5.attrs["runtime_s"] = float("nan") if runtime_s is None else float(runtime_s)
+        h5.attrs["package_version"] = __version__
+        h5.attrs["metadata"] = json.dumps(metadata or {}, allow_nan=False)
+    return path
+
+
+def read_reconstruction(path) -> dict:
+    """Read a reconstruction file into a dict of arrays plus ``method``, ``runtime_s``."""
+    with open_h5(path) as h5:
+        out = {name: read_array(h5, name, path, ndim=(2,)) for name in MAPS}
+        for name in ("volume", "volume_z"):
+            arr = read_array(h5, name, path, required=False)
+            if arr is not None:
+                out[name] = arr
+        out["method"] = str(h5.attrs.get("method", ""))
+        out["runtime_s"] = float(h5.attrs.get("runtime_s", float("nan")))
+        out["metadata"] = json.loads(h5.attrs.get("metadata", "{}"))
+    shape = out["depth"].shape
+    for name in MAPS:
+        if out[name].shape != shape:
+            raise CaptureError(f"expected {shape} like 'depth', got {out[name].shape}",
+                               file=path, field=name)
+    out["mask"] = out["mask"].astype(bool)
+    return out
