@@ -33,6 +33,18 @@ __all__ = ["FORMATS", "DatasetFile", "detect_format", "read_capture", "write_cap
            "write_dataset"]
 
 
+_MARKERS = {
+    "ytal": {"H", "H_format", "sensor_grid_xyz", "laser_grid_xyz", "sensor_grid_format",
+             "t_accounts_first_and_last_bounces", "delta_t", "t_start", "scene_info"},
+    "zaragoza": {"data", "cameraGridPositions", "cameraGridNormals", "cameraPosition",
+                 "laserGridPositions", "laserPosition", "deltaT", "t0", "isConfocal",
+                 "hiddenVolumePosition", "cameraGridPoints"},
+    "stanford": {"rect_data", "width", "meas", "tofgrid"},
+}
+_DECISIVE = {"ytal": {"H"}, "zaragoza": {"data", "cameraGridPositions"},
+             "stanford": {"rect_data"}}
+
+
 def detect_format(path) -> str:
     """Name the format of ``path`` from its content (one of :data:`FORMATS`).
 
@@ -61,12 +73,11 @@ def detect_format(path) -> str:
         if fmt == "dataset":
             return "nlosnet-dataset"
         keys = set(h5.keys())
-    if "H" in keys:
-        return "ytal"
-    if "data" in keys and "cameraGridPositions" in keys:
-        return "zaragoza"
-    if "rect_data" in keys:
-        return "stanford"
+    # a file missing a required field is still recognised, so its reader can name the field
+    scores = {fmt: len(keys & marks) for fmt, marks in _MARKERS.items()}
+    best = max(scores, key=scores.get)
+    if scores[best] >= 2 or (scores[best] == 1 and keys & _DECISIVE[best]):
+        return best
     shown = ", ".join(sorted(keys)[:8]) or "none"
     raise CaptureError(f"HDF5 file of no known capture format (datasets: {shown}); expected "
                        f"nlosnet, y-tal ('H'), Zaragoza ('data', 'cameraGridPositions') or "

@@ -24,17 +24,36 @@ from nlosnet.io.h5util import open_h5, read_array, read_scalar
 from nlosnet.io.layout import capture_from_ytal_layout
 
 
-def _xy3(arr, path, name):
+def _xy3(arr, path, name, expect: tuple[int, int] | None = None, prefer: str = "3yx"):
+    """A grid field as ``(Nx, Ny, 3)``; files store ``(3, Ny, Nx)`` or ``(Nx, Ny, 3)``.
+
+    Where both readings fit (e.g. a 3 x 3 grid), ``prefer`` (the camera grid's layout) wins.
+    """
     if arr is None:
         return None
-    if arr.ndim == 3 and arr.shape[0] == 3 and arr.shape[-1] != 3:
-        return np.transpose(arr)
-    if arr.ndim == 3 and arr.shape[-1] == 3:
-        return arr
-    if arr.ndim == 2 and 3 in arr.shape:  # a single point or a list
-        return (arr.T if arr.shape[0] == 3 and arr.shape[1] != 3 else arr).reshape(1, -1, 3)
     if arr.size == 3:
         return arr.reshape(1, 1, 3)
+    if arr.ndim == 2 and 3 in arr.shape:  # a list of points: one row of a grid
+        arr = arr.T if arr.shape[0] == 3 and arr.shape[1] != 3 else arr
+        arr = arr.reshape(1, -1, 3)
+        return arr.reshape(*expect, 3) if expect is not None and \
+            arr.shape[1] == expect[0] * expect[1] else arr
+    if arr.ndim == 3:
+        if expect is not None:
+            nx, ny = expect
+            fits = {"xy3": arr.shape == (nx, ny, 3), "3yx": arr.shape == (3, ny, nx)}
+            if fits[prefer]:
+                return arr if prefer == "xy3" else np.transpose(arr)
+            if fits["xy3"]:
+                return arr
+            if fits["3yx"]:
+                return np.transpose(arr)
+            raise CaptureError(f"expected (3, {ny}, {nx}) or ({nx}, {ny}, 3) to match 'data', "
+                               f"got {arr.shape}", file=path, field=name)
+        if arr.shape[0] == 3 and arr.shape[-1] != 3:
+            return np.transpose(arr)
+        if arr.shape[-1] == 3:
+            return arr
     raise CaptureError(f"expected (3, Ny, Nx) or (Nx, Ny, 3), got {arr.shape}", file=path,
                        field=name)
 
@@ -98,14 +117,21 @@ def read_zaragoza(path) -> Capture:
         conf_arr = read_array(h5, "isConfocal", path, required=False)
         confocal = bool(conf_arr.reshape(-1)[0]) if conf_arr is not None else data.ndim == 5
         cam_pts = read_array(h5, "cameraGridPoints", path, required=False, dtype=np.float64)
-        sg = _xy3(read_array(h5, "cameraGridPositions", path, dtype=np.float64), path,
-                  "cameraGridPositions")
-        sn = _xy3(read_array(h5, "cameraGridNormals", path, required=False, dtype=np.float64),
-                  path, "cameraGridNormals")
-        lg = _xy3(read_array(h5, "laserGridPositions", path, required=False, dtype=np.float64),
-                  path, "laserGridPositions")
-        ln = _xy3(read_array(h5, "laserGridNormals", path, required=False, dtype=np.float64),
-                  path, "laserGridNormals")
+        H = _to_ytal(data, confocal, cam_pts, path)
+        s_exp = tuple(H.shape[-2:])
+        l_exp = None if confocal else tuple(H.shape[1:3])
+        grids, prefer = {}, "3yx"
+        for name, exp, req in (("cameraGridPositions", s_exp, True),
+                               ("cameraGridNormals", s_exp, False),
+                               ("laserGridPositions", l_exp, False),
+                               ("laserGridNormals", l_exp, False)):
+            arr = read_array(h5, name, path, required=req, dtype=np.float64)
+            if name == "cameraGridPositions" and arr.ndim == 3 and arr.shape[-1] == 3 and \
+                    arr.shape[0] != 3:
+                prefer = "xy3"
+            grids[name] = _xy3(arr, path, name, exp, prefer)
+        sg, sn = grids["cameraGridPositions"], grids["cameraGridNormals"]
+        lg, ln = grids["laserGridPositions"], grids["laserGridNormals"]
         cam = read_array(h5, "cameraPosition", path, dtype=np.float64)
         las = read_array(h5, "laserPosition", path, dtype=np.float64)
         delta_t = read_scalar(h5, "deltaT", path)
@@ -113,7 +139,6 @@ def read_zaragoza(path) -> Capture:
         vpos = read_array(h5, "hiddenVolumePosition", path, required=False, dtype=np.float64)
         vsize = read_array(h5, "hiddenVolumeSize", path, required=False, dtype=np.float64)
         engine = read_array(h5, "engine", path, required=False)
-    H = _to_ytal(data, confocal, cam_pts, path)
     if confocal:
         kind = "confocal"
     else:
