@@ -1,0 +1,84 @@
+"""The real Stanford captures in ../shared/data/real (skipped when the folder is absent)."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from conftest import REAL_DATA
+from nlosnet.io import detect_format, read_capture
+from reference_lct import lct_numpy
+
+pytestmark = pytest.mark.real
+
+FILES = {"data_s_u.mat": (64, 2048, 0.35), "data_exit_sign.mat": (64, 2048, 0.40),
+         "data_outdoor_s.mat": (32, 4096, 0.50)}
+
+
+@pytest.mark.parametrize("name", sorted(FILES))
+def test_real_captures_read(name):
+    n, t, width = FILES[name]
+    cap = read_capture(REAL_DATA / name)
+    assert detect_format(REAL_DATA / name) == "stanford"
+    assert cap.kind == "confocal" and cap.transient.shape == (t, n, n)
+    assert cap.transient.dtype == np.uint16
+    np.testing.assert_allclose(cap.wall_extent()[:, 0], [-width + width / n, width - width / n])
+    # most counts are direct light in the first ~600 native bins (conventions.md)
+    tr = cap.transient.astype(np.float64)
+    assert tr[:600].sum() / tr.sum() > 0.6  # 72 % (exit sign) to 99 %
+
+
+def _exit_sign_image():
+    cap = read_capture(REAL_DATA / "data_exit_sign.mat")
+    gate = int(round(cap.metadata["direct_light_path_m"] / cap.delta_t))
+    tr = cap.transient.astype(np.float64)
+    tr[:gate] = 0
+    cap4 = cap.replace(transient=tr).bin_time(4)
+    spacing = cap4.sensor_grid_xyz[0, 1, 0] - cap4.sensor_grid_xyz[0, 0, 0]
+    half_width = float(cap4.wall_extent()[1, 0] + spacing / 2)
+    vol = lct_numpy(cap4.transient, half_width, cap4.delta_t, snr=10.0)
+    return vol.max(0)  # (H, W) image order: rows along +y, columns along +x
+
+
+def _reads_upright_left_to_right(img: np.ndarray) -> tuple[bool, bool]:
+    """Features of the exit sign: "EXIT" above a right-pointing arrow.
+
+    For an image whose rows run along +y (up) and columns along +x (right), returns
+    (the arrow lies below the sign's centre, the arrow points right). "Points right" means
+    both: its thickest part (the head) lies in its right half, and its right end tapers (the
+    tip is narrower than the blunt tail).
+    """
+    a = ndimage.gaussian_filter(img, 1.0)
+    sign = ndimage.binary_fill_holes(a > 0.4 * a.max())
+    inner = ndimage.binary_erosion(sign, iterations=6)
+    dark = inner & (a < 0.7 * np.median(a[inner]))
+    lab, n = ndimage.label(dark)
+    sizes = ndimage.sum(dark, lab, range(1, n + 1))
+    arrow = lab == 1 + int(np.argmax(sizes))
+    ys, xs = np.nonzero(arrow)
+    sy = np.nonzero(sign)[0]
+    below = ys.mean() < (sy.min() + sy.max()) / 2
+    th = arrow.sum(0)[xs.min():xs.max() + 1].astype(float)
+    half = len(th) // 2
+    head_right = th[half:].max() > th[:half].max()
+    tip_right = th[-3:].mean() < th[:3].mean()
+    return bool(below), bool(head_right and tip_right)
+
+
+def test_exit_sign_reads_upright_left_to_right(tmp_path):
+    img = _exit_sign_image()
+    assert _reads_upright_left_to_right(img) == (True, True)
+    # the check is not blind: mirrored or upside-down mappings fail it
+    assert _reads_upright_left_to_right(img[::-1]) == (False, True)
+    assert _reads_upright_left_to_right(img[:, ::-1]) == (True, False)
+    assert _reads_upright_left_to_right(img[::-1, ::-1]) == (False, False)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.imshow(img, origin="lower", cmap="gray", extent=[-0.4, 0.4, -0.4, 0.4])
+    ax.set(xlabel="x (m)", ylabel="y (m)", title="exit sign, LCT albedo")
+    fig.savefig(tmp_path / "exit_sign.png", dpi=60)
+    plt.close(fig)
+    assert (tmp_path / "exit_sign.png").stat().st_size > 1000
