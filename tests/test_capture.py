@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from conftest import small_capture
 from nlosnet.capture import Capture
 from nlosnet.errors import CaptureError
 from nlosnet.grids import wall_grid
+
+from conftest import small_capture
 
 
 def test_pixel_centre_grid_matches_conventions():
@@ -110,7 +111,8 @@ def test_bin_space_sums_counts_and_averages_positions(any_capture):
 
 def test_bin_space_exhaustive_bins_laser_grid_too():
     cap = small_capture("exhaustive")
-    cap = cap.replace(transient=cap.transient[..., :4, :6], sensor_grid_xyz=cap.sensor_grid_xyz[:4, :6],
+    cap = cap.replace(transient=cap.transient[..., :4, :6],
+                      sensor_grid_xyz=cap.sensor_grid_xyz[:4, :6],
                       sensor_grid_normals=cap.sensor_grid_normals[:4, :6])
     b = cap.bin_space(2)
     assert b.transient.shape[1:3] == (1, 1)

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nlosnet.io import read_capture, write_capture
+
 from conftest import REPO, small_capture
 from foreign import write_stanford, write_ytal, write_zaragoza
-from nlosnet.io import read_capture, write_capture
 
 SUBCOMMANDS = ["info", "convert", "demo"]
 

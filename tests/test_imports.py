@@ -9,8 +9,9 @@ HEAVY = ("mitsuba", "drjit", "onnxruntime", "matplotlib")
 
 
 def _modules_after(code: str) -> set[str]:
-    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sys.modules))"],
-                         capture_output=True, text=True, cwd=REPO, check=True)
+    code += "\nimport sys\nprint(' '.join(sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=REPO, check=True)
     return set(out.stdout.split())
 
 

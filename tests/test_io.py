@@ -4,11 +4,12 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import small_capture
-from foreign import write_stanford, write_ytal, write_zaragoza
 from nlosnet.errors import CaptureError
 from nlosnet.io import DatasetFile, detect_format, read_capture, write_capture, write_dataset
 from nlosnet.io.layout import remove_device_legs
+
+from conftest import small_capture
+from foreign import write_stanford, write_ytal, write_zaragoza
 
 KINDS = ["confocal", "single_laser", "exhaustive"]
 

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from conftest import REAL_DATA
 from nlosnet.io import detect_format, read_capture
+
+from conftest import REAL_DATA
 from reference_lct import lct_numpy
 
 pytestmark = pytest.mark.real
