@@ -89,9 +89,9 @@ def cmd_convert(args) -> int:
         raise NlosError(f"{dst}: output would overwrite the input")
     fmt = detect_format(src)
     cap = read_capture(src, index=args.index)
-    cap.metadata["converted_from"] = {"file": src.name, "format": fmt}
-    write_capture(dst, cap)
     layout = cap.metadata.get("layout")
+    cap.metadata["converted_from"] = {"file": src.name, "format": fmt, "on_load": layout}
+    write_capture(dst, cap)
     what = f" (on load: {json.dumps(layout)})" if layout else " (transient unchanged)"
     log.info("wrote %s from %s file %s%s", dst, fmt, src, what)
     print(f"{src} ({fmt}) -> {dst} (nlosnet){what}")

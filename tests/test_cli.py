@@ -73,9 +73,10 @@ def test_info_and_convert_every_format(files, tmp_path, fmt):
     assert a.transient.tobytes() == b.transient.tobytes(), "convert is lossless"
     assert a.transient.dtype == b.transient.dtype
     np.testing.assert_array_equal(a.sensor_grid_xyz, b.sensor_grid_xyz)
+    assert "layout" not in b.metadata, "our file needs no conversion on load"
     # and converting our own file again is bit-identical too
     dst2 = tmp_path / f"{fmt}_again.h5"
-    run("convert", dst, dst2, check=True)
+    assert "transient unchanged" in run("convert", dst, dst2, check=True).stdout
     assert read_capture(dst2).transient.tobytes() == b.transient.tobytes()
 
 

@@ -181,6 +181,7 @@ def capture_from_ytal_layout(
     Capture
     """
     metadata = dict(metadata or {})
+    metadata.pop("layout", None)  # describes *this* load only, never an earlier one
     notes: dict = {}
     sg = np.asarray(sensor_grid_xyz, dtype=np.float64)
     exhaustive = kind == "exhaustive"
