@@ -221,7 +221,7 @@ class ThreeBounceOperator(nn.Module):
         return flat, w
 
     def _chunks(self, pairs: torch.Tensor, n_vox: int, batch: int):
-        step = max(1, self.chunk_elements // max(1, n_vox * max(1, batch // 4 + 1)))
+        step = max(1, self.chunk_elements // max(1, n_vox * batch))
         for i in range(0, pairs.numel(), step):
             yield pairs[i:i + step]
 

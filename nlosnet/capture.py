@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from nlosnet.errors import CaptureError
-from nlosnet.grids import plus_z_normals
+from nlosnet.grids import C_LIGHT, plus_z_normals
 
 log = logging.getLogger(__name__)
 
@@ -274,7 +274,7 @@ class Capture:
             "dtype": str(self.transient.dtype),
             "n_bins": self.n_bins,
             "delta_t_m": self.delta_t,
-            "delta_t_ps": self.delta_t / 299_792_458.0 * 1e12,
+            "delta_t_ps": self.delta_t / C_LIGHT * 1e12,
             "time_window_m": [self.t_start, self.t_end],
             "wall_extent_m": {"x": [ext[0, 0], ext[1, 0]], "y": [ext[0, 1], ext[1, 1]],
                               "z": [ext[0, 2], ext[1, 2]]},
@@ -312,8 +312,8 @@ class Capture:
 
         dtype = torch.float32 if dtype is None else dtype
         arr = self.transient
-        if arr.dtype == np.uint16 or arr.dtype == np.uint32 or arr.dtype == np.uint64:
-            arr = arr.astype(np.float64)
+        if np.issubdtype(arr.dtype, np.unsignedinteger) and arr.dtype != np.uint8:
+            arr = arr.astype(np.float64)  # torch has no general unsigned types
         t = torch.as_tensor(np.ascontiguousarray(arr)).to(device=device, dtype=dtype)
         return t.unsqueeze(0) if batch else t
 
