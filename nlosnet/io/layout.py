@@ -135,6 +135,13 @@ def _reorient_axes(arr: np.ndarray, ax_h: int, ax_w: int, plan) -> np.ndarray:
     return arr
 
 
+def check_sensor_grid(H: np.ndarray, grid: np.ndarray, source=None) -> None:
+    """Raise unless ``grid`` is ``(Sx, Sy, 3)`` matching the last two axes of ``H``."""
+    if grid.ndim != 3 or grid.shape[-1] != 3 or tuple(grid.shape[:2]) != tuple(H.shape[-2:]):
+        raise CaptureError(f"expected (Sx, Sy, 3) = {(*H.shape[-2:], 3)} to match H "
+                           f"{H.shape}, got {grid.shape}", file=source, field="sensor_grid_xyz")
+
+
 def capture_from_ytal_layout(
     H: np.ndarray,
     *,
@@ -189,9 +196,7 @@ def capture_from_ytal_layout(
     if H.ndim != want:
         raise CaptureError(f"a {kind} H must have {want} dimensions, got shape {H.shape}",
                            file=source, field="H")
-    if sg.ndim != 3 or sg.shape[-1] != 3 or tuple(sg.shape[:2]) != tuple(H.shape[-2:]):
-        raise CaptureError(f"expected (Sx, Sy, 3) = {(*H.shape[-2:], 3)} to match H "
-                           f"{H.shape}, got {sg.shape}", file=source, field="sensor_grid_xyz")
+    check_sensor_grid(H, sg, source)
     sn = None if sensor_grid_normals is None else np.asarray(sensor_grid_normals, np.float64)
     if kind == "confocal":
         lg, ln = sg, sn

@@ -16,7 +16,7 @@ import numpy as np
 from nlosnet.capture import Capture
 from nlosnet.errors import CaptureError
 from nlosnet.io.h5util import open_h5, read_array, read_scalar
-from nlosnet.io.layout import capture_from_ytal_layout
+from nlosnet.io.layout import capture_from_ytal_layout, check_sensor_grid
 
 log = logging.getLogger(__name__)
 
@@ -123,9 +123,7 @@ def read_ytal(path) -> Capture:
         legs = _read_flag(h5, "t_accounts_first_and_last_bounces", path, default=False)
         info = _scene_info(h5, path)
 
-    if sg.shape[-1] != 3 or tuple(sg.shape[:2]) != tuple(H.shape[-2:]):
-        raise CaptureError(f"expected (Sx, Sy, 3) = {(*H.shape[-2:], 3)} to match H {H.shape}, "
-                           f"got {sg.shape}", file=path, field="sensor_grid_xyz")
+    check_sensor_grid(H, sg, path)  # before the kind is told from the laser grid
     if fmt == 2:
         kind = "exhaustive"
     elif lg is None or (lg.shape == sg.shape and np.allclose(lg, sg)):
