@@ -1,0 +1,288 @@
+"""Back-projection (BP) for confocal, single-laser and exhaustive captures.
+
+Velten et al., Nature Communications 3:745 (2012). Each voxel ``x`` sums, over the scan's
+laser-sensor pairs ``(l, s)``, the transient value at its three-bounce path length::
+
+    V(x) = sum_(l, s) w(l, s, x) tau(l, s, |x - l| + |x - s|)
+
+with the same binning as the forward model (:mod:`baselines.forward`): the value of the
+bin that contains the path. The weight ``w`` selects the variant:
+
+- ``'none'``: plain BP (``w = 1``);
+- ``'diffuse'`` / ``'retroreflective'``: attenuation compensation, ``w = |x-l|^2 |x-s|^2``
+  (undoes the isotropic 1/r^4 fall-off) or ``|x-l| |x-s|`` (1/r^2);
+- ``'adjoint'``: ``w = 1 / (|x-l|^2 |x-s|^2)``, which makes BP exactly the adjoint of the
+  forward model (:meth:`baselines.forward.ThreeBounceOperator.A_adjoint`);
+
+``wall_cosines=True`` further divides by the wall's Lambertian cosines (``z / |x - l|`` and
+``z / |x - s|`` on the plane wall), compensating them.
+
+Fast path: when the sensor grid is regular on the wall and the voxel grid's lateral spacing
+divides it (spacing ``ds / m`` for integers ``m``), every voxel-sensor offset falls on one
+lattice, so distances and (confocal) bin indices come from a small table per depth plane
+instead of being recomputed for each of the ``pairs x voxels`` terms. Other geometries use a
+general chunked path. Both keep memory bounded (``chunk_elements``) and skip scan points
+whose traces carry no counts, and bins outside the voxels' path window.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from baselines.geometry import Scan, VoxelGrid
+
+WEIGHTINGS = ("none", "diffuse", "retroreflective", "adjoint")
+
+
+def _weight_powers(weighting: str, wall_cosines: bool) -> tuple[float, float]:
+    """``(a, c)``: w = (r_l r_s)^a * ((r_l / z)(r_s / z))^c ."""
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"weighting: expected one of {WEIGHTINGS}, got {weighting!r}")
+    a = {"none": 0.0, "diffuse": 2.0, "retroreflective": 1.0, "adjoint": -2.0}[weighting]
+    return a, (1.0 if wall_cosines else 0.0)
+
+
+def _lattice(axes_s, coords: torch.Tensor, n_s: int, spacing_s: float, origin_s: float):
+    """Offsets table for one lateral axis, or ``None`` if the voxel axis is not commensurate.
+
+    Returns ``(diff, m)``: ``diff[o]`` is ``x_v(ix) - x_s(jx)`` at ``o = ix + m (n_s-1-jx)``.
+    """
+    n_v = coords.numel()
+    if n_v < 2:
+        return None
+    dv = float(coords[1] - coords[0])
+    if dv <= 0:
+        return None
+    if (coords - (coords[0] + dv * torch.arange(n_v, dtype=coords.dtype))).abs().max() > 1e-6 * dv:
+        return None
+    m = spacing_s / dv
+    if n_s > 1 and abs(m - round(m)) > 1e-6 * max(1.0, m):
+        return None
+    m = max(1, round(m)) if n_s > 1 else 1
+    o = torch.arange(n_v + m * (n_s - 1), dtype=torch.float64)
+    diff = float(coords[0]) - origin_s + (o - m * (n_s - 1)) * dv
+    return diff, m
+
+
+class _Plan:
+    """Everything a back-projection needs that depends only on geometry (cached by modules)."""
+
+    def __init__(self, scan: Scan, voxels: VoxelGrid, weighting: str, wall_cosines: bool,
+                 device):
+        self.scan, self.weighting = scan, weighting
+        self.a, self.c = _weight_powers(weighting, wall_cosines)
+        vox = voxels.to(dtype=torch.float64)
+        self.shape = vox.shape
+        if not (vox.z > 0).all():
+            raise ValueError("voxels: every voxel must lie in front of the wall (z > 0)")
+        xy_box = (float(vox.x.min()), float(vox.x.max()), float(vox.y.min()),
+                  float(vox.y.max()))
+        self.k0, self.k1 = scan.bin_window((float(vox.z.min()), float(vox.z.max())), xy_box)
+        self.t0 = scan.t_start + self.k0 * scan.delta_t
+        self.n_win = self.k1 - self.k0
+        self.vox = vox
+        axes = scan.axes
+        lat = None
+        if axes is not None:
+            lx = _lattice(axes, vox.x, axes.shape[1], axes.dx, axes.x0)
+            ly = _lattice(axes, vox.y, axes.shape[0], axes.dy, axes.y0)
+            if lx is not None and ly is not None:
+                lat = (lx, ly)
+        self.lattice = lat is not None
+        z = vox.z.to(device)
+        if self.lattice:
+            (dxo, self.mx), (dyo, self.my) = lat
+            dxo, dyo = dxo.to(device), dyo.to(device)
+            self.nyx = (dyo.numel(), dxo.numel())
+            r2 = dyo[None, :, None] ** 2 + dxo[None, None, :] ** 2 + z[:, None, None] ** 2
+            self.r_s = r2.sqrt()  # (Z, NY, NX) distance sensor spot -> voxel
+            if scan.kind == "confocal":
+                k = torch.floor((2 * self.r_s - self.t0) / scan.delta_t)
+                k = torch.where((k >= 0) & (k < self.n_win), k, torch.full_like(k, self.n_win))
+                self.k_table = k.long()
+                w = self.r_s ** (2 * self.a) * (self.r_s / z[:, None, None]) ** (2 * self.c)
+                self.w_table = None if (self.a == 0 and self.c == 0) else w
+            else:
+                self.k_table, self.w_table = None, None  # weights per term (laser part)
+        self.device = device
+
+    # views of a (Z, NY, NX) table as (H, W, Z, Y, X), indexed by flipped sensor indices
+    def view(self, table: torch.Tensor) -> torch.Tensor:
+        nz, ny, nx = table.shape
+        zz, yy, xx = self.shape
+        h, w = self.scan.grid_shape
+        return table.as_strided((h, w, zz, yy, xx), (self.my * nx, self.mx, ny * nx, nx, 1))
+
+
+def _live_pairs(tau: torch.Tensor, skip: bool) -> torch.Tensor:
+    """``(P,)`` bool: pairs (flattened ``H W``) with any nonzero count in any batch item."""
+    b, t = tau.shape[:2]
+    flat = tau.reshape(b, t, -1)
+    if not skip:
+        return torch.ones(flat.shape[-1], dtype=torch.bool, device=tau.device)
+    return (flat != 0).any(1).any(0)
+
+
+def _window(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
+    """``(B, P, T' + 1)`` traces in the plan's bin window with a trailing zero bin."""
+    b = tau.shape[0]
+    win = tau[:, plan.k0:plan.k1].reshape(b, plan.n_win, -1).transpose(1, 2)
+    return torch.nn.functional.pad(win, (0, 1))
+
+
+def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
+                chunk_elements: int, skip: bool) -> torch.Tensor:
+    """Lattice back-projection of one ``(B, T, H, W)`` block (one laser, or confocal)."""
+    b = tau.shape[0]
+    h, w = plan.scan.grid_shape
+    n_vox = math.prod(plan.shape)
+    tau_f = tau.flip(-1, -2)  # flipped sensor order matches the positive-stride table views
+    data = _window(tau_f, plan)
+    live = torch.nonzero(_live_pairs(tau_f, skip)).flatten()
+    out = torch.zeros(b, n_vox, dtype=tau.dtype, device=tau.device)
+    if live.numel() == 0:
+        return out.reshape(b, *plan.shape)
+    jy, jx = live // w, live % w
+    dtype = tau.dtype
+    if plan.k_table is not None:
+        kview = plan.view(plan.k_table)
+    else:
+        rview = plan.view(plan.r_s)
+        vx = plan.vox.to(device=tau.device)
+        pts = vx.points().reshape(-1, 3)
+        r_l = (pts - laser.to(pts)).norm(dim=-1)  # (V,)
+        z_v = pts[:, 2]
+    wview = plan.view(plan.w_table) if plan.w_table is not None else None
+    step = max(1, chunk_elements // max(1, n_vox * b))
+    for i in range(0, live.numel(), step):
+        cy, cx = jy[i:i + step], jx[i:i + step]
+        idx_data = live[i:i + step]
+        if plan.k_table is not None:
+            k = kview[cy, cx].reshape(cy.numel(), n_vox)
+            wgt = None if wview is None else wview[cy, cx].reshape(cy.numel(), n_vox)
+        else:
+            rs = rview[cy, cx].reshape(cy.numel(), n_vox)
+            kf = torch.floor((rs + r_l - plan.t0) / plan.scan.delta_t)
+            k = torch.where((kf >= 0) & (kf < plan.n_win), kf,
+                            torch.full_like(kf, plan.n_win)).long()
+            wgt = None
+            if plan.a != 0 or plan.c != 0:
+                wgt = (rs * r_l) ** plan.a * (rs * r_l / z_v ** 2) ** plan.c
+        vals = data[:, idx_data].gather(2, k.unsqueeze(0).expand(b, -1, -1))
+        if wgt is not None:
+            vals = vals * wgt.to(dtype)
+        out = out + vals.sum(1)
+    return out.reshape(b, *plan.shape)
+
+
+def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
+                chunk_elements: int, skip: bool) -> torch.Tensor:
+    """General back-projection of one ``(B, T, H, W)`` block: any grids."""
+    b = tau.shape[0]
+    scan = plan.scan
+    n_vox = math.prod(plan.shape)
+    data = _window(tau, plan)
+    live = torch.nonzero(_live_pairs(tau, skip)).flatten()
+    out = torch.zeros(b, n_vox, dtype=tau.dtype, device=tau.device)
+    pts = plan.vox.to(device=tau.device).points().reshape(-1, 3)
+    s_all = scan.sensor_grid.reshape(-1, 3).to(tau.device)
+    r_l = None if laser is None else (pts - laser.to(pts)).norm(dim=-1)[None]
+    z_v = pts[:, 2][None]
+    step = max(1, chunk_elements // max(1, n_vox * b))
+    for i in range(0, live.numel(), step):
+        p = live[i:i + step]
+        r_s = torch.cdist(s_all[p], pts)
+        rl = r_s if r_l is None else r_l
+        kf = torch.floor((rl + r_s - plan.t0) / scan.delta_t)
+        k = torch.where((kf >= 0) & (kf < plan.n_win), kf, torch.full_like(kf, plan.n_win))
+        vals = data[:, p].gather(2, k.long().unsqueeze(0).expand(b, -1, -1))
+        if plan.a != 0 or plan.c != 0:
+            wgt = (rl * r_s) ** plan.a * (rl * r_s / z_v ** 2) ** plan.c
+            vals = vals * wgt.to(tau.dtype)
+        out = out + vals.sum(1)
+    return out.reshape(b, *plan.shape)
+
+
+def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool) -> torch.Tensor:
+    scan = plan.scan
+    tau = scan.check(tau)
+    fn = _bp_lattice if plan.lattice else _bp_generic
+    if scan.kind == "confocal":
+        return fn(tau, plan, None, chunk_elements, skip)
+    lasers = scan.lasers()
+    if scan.kind == "single_laser":
+        return fn(tau, plan, lasers[0], chunk_elements, skip)
+    lh, lw = scan.laser_shape
+    out = None
+    for li in range(lh * lw):
+        block = tau[:, :, li // lw, li % lw]
+        if skip and not bool((block != 0).any()):
+            continue
+        part = fn(block, plan, lasers[li], chunk_elements, skip)
+        out = part if out is None else out + part
+    if out is None:
+        out = torch.zeros(tau.shape[0], *plan.shape, dtype=tau.dtype, device=tau.device)
+    return out
+
+
+def backproject(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *, weighting: str = "none",
+                wall_cosines: bool = False, chunk_elements: int = 1 << 20,
+                skip_empty: bool = True) -> torch.Tensor:
+    """Back-project a transient onto a voxel grid (Velten et al. 2012).
+
+    Parameters
+    ----------
+    tau : torch.Tensor
+        ``(B, T, H, W)`` (confocal, single laser) or ``(B, T, Lh, Lw, H, W)`` (exhaustive),
+        any floating dtype and device.
+    scan : Scan
+        The capture's geometry.
+    voxels : VoxelGrid
+        Voxel centres ``(Z, Y, X)``, all at z > 0.
+    weighting : {'none', 'diffuse', 'retroreflective', 'adjoint'}
+        Per-term weight (module docstring).
+    wall_cosines : bool
+        Compensate the wall's Lambertian cosines.
+    chunk_elements : int
+        Bound on the ``pairs x voxels`` terms held at once.
+    skip_empty : bool
+        Skip scan points whose traces are zero in every batch item (no effect on the result).
+
+    Returns
+    -------
+    torch.Tensor
+        ``(B, Z, Y, X)`` volume in ``tau``'s dtype.
+    """
+    plan = _Plan(scan, voxels, weighting, wall_cosines, tau.device)
+    return _run(tau, plan, chunk_elements, skip_empty and not tau.requires_grad)
+
+
+class BackProjection(nn.Module):
+    """:func:`backproject` as a module; the geometry tables are computed once.
+
+    Parameters are those of :func:`backproject`. ``forward(tau)`` returns ``(B, Z, Y, X)``.
+    """
+
+    def __init__(self, scan: Scan, voxels: VoxelGrid, *, weighting: str = "none",
+                 wall_cosines: bool = False, chunk_elements: int = 1 << 20,
+                 skip_empty: bool = True):
+        super().__init__()
+        self.scan, self.voxels = scan, voxels
+        self.weighting, self.wall_cosines = weighting, wall_cosines
+        self.chunk_elements, self.skip_empty = chunk_elements, skip_empty
+        _weight_powers(weighting, wall_cosines)
+        self._plans: dict = {}
+
+    def _plan(self, device) -> _Plan:
+        key = str(device)
+        if key not in self._plans:
+            self._plans[key] = _Plan(self.scan, self.voxels, self.weighting,
+                                     self.wall_cosines, device)
+        return self._plans[key]
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        return _run(tau, self._plan(tau.device), self.chunk_elements,
+                    self.skip_empty and not tau.requires_grad)

@@ -1,0 +1,131 @@
+"""Filters for back-projected volumes and transients.
+
+- Volume filters on ``(B, Z, Y, X)``: the second derivative along depth, the 3-D Laplacian
+  (Velten et al., Nature Communications 3:745, 2012) and the Laplacian of Gaussian. They
+  return the *negative* Laplacian, so that surfaces come out as positive peaks, with zero
+  padding at the borders; all are linear and differentiable.
+- The complex Morlet wavelet in time (Liu et al., Nature 572:620, 2019), which turns a
+  transient into the phasor field at one central wavelength.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+VOLUME_FILTERS = ("laplacian_z", "laplacian", "log")
+
+
+def _check_volume(v: torch.Tensor) -> torch.Tensor:
+    if not torch.is_tensor(v) or v.ndim != 4:
+        shape = tuple(v.shape) if torch.is_tensor(v) else type(v).__name__
+        raise ValueError(f"volume: expected (B, Z, Y, X), got {shape}")
+    return v
+
+
+def laplacian_z(volume: torch.Tensor) -> torch.Tensor:
+    """``-d^2 V / dz^2`` with the stencil ``[1, -2, 1]``: ``(B, Z, Y, X)`` -> same."""
+    v = _check_volume(volume)
+    p = F.pad(v, (0, 0, 0, 0, 1, 1))
+    return 2 * v - p[:, :-2] - p[:, 2:]
+
+
+def laplacian_3d(volume: torch.Tensor) -> torch.Tensor:
+    """Negative 7-point 3-D Laplacian (unit voxel spacing): ``(B, Z, Y, X)`` -> same."""
+    v = _check_volume(volume)
+    p = F.pad(v, (1, 1, 1, 1, 1, 1))
+    nb = (p[:, :-2, 1:-1, 1:-1] + p[:, 2:, 1:-1, 1:-1] + p[:, 1:-1, :-2, 1:-1]
+          + p[:, 1:-1, 2:, 1:-1] + p[:, 1:-1, 1:-1, :-2] + p[:, 1:-1, 1:-1, 2:])
+    return 6 * v - nb
+
+
+def gaussian_blur_3d(volume: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur, ``sigma`` in voxels (kernel radius ``ceil(3 sigma)``)."""
+    v = _check_volume(volume)
+    if sigma <= 0:
+        return v
+    r = max(1, math.ceil(3 * sigma))
+    x = torch.arange(-r, r + 1, dtype=v.dtype, device=v.device)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    k = k / k.sum()
+    b, z, y, xx = v.shape
+    out = v
+    for dim in (1, 2, 3):
+        moved = out.movedim(dim, -1)
+        shp = moved.shape
+        flat = moved.reshape(-1, 1, shp[-1])
+        flat = F.conv1d(F.pad(flat, (r, r)), k.view(1, 1, -1))
+        out = flat.reshape(shp).movedim(-1, dim)
+    return out
+
+
+def laplacian_of_gaussian(volume: torch.Tensor, sigma: float = 1.0) -> torch.Tensor:
+    """Negative Laplacian of the Gaussian-blurred volume (``sigma`` in voxels)."""
+    return laplacian_3d(gaussian_blur_3d(volume, sigma))
+
+
+def filter_volume(volume: torch.Tensor, kind: str = "laplacian", sigma: float = 1.0):
+    """Apply one of :data:`VOLUME_FILTERS` to a ``(B, Z, Y, X)`` volume."""
+    if kind == "laplacian_z":
+        return laplacian_z(volume)
+    if kind == "laplacian":
+        return laplacian_3d(volume)
+    if kind == "log":
+        return laplacian_of_gaussian(volume, sigma)
+    raise ValueError(f"filter: expected one of {VOLUME_FILTERS}, got {kind!r}")
+
+
+# ---------------------------------------------------------------------------- phasor
+def morlet_sigma(wavelength: float, cycles: float) -> float:
+    """Standard deviation (m of path) of the Morlet envelope: ``cycles * wavelength / 6``."""
+    if not (wavelength > 0 and cycles > 0):
+        raise ValueError(f"wavelet: wavelength and cycles must be > 0, got {wavelength}, "
+                         f"{cycles}")
+    return cycles * wavelength / 6
+
+
+def morlet_spectrum(freqs: torch.Tensor, wavelength: float, cycles: float) -> torch.Tensor:
+    """Fourier transform of the Morlet wavelet at ``freqs`` (cycles per metre of path).
+
+    The wavelet is ``exp(2 pi i l / wavelength) exp(-l^2 / (2 sigma^2))`` with
+    ``sigma = cycles * wavelength / 6`` (``cycles`` periods within +-3 sigma), normalised to
+    a unit peak in frequency: a Gaussian of standard deviation ``1 / (2 pi sigma)`` around
+    ``1 / wavelength``.
+    """
+    sigma = morlet_sigma(wavelength, cycles)
+    f0 = 1.0 / wavelength
+    return torch.exp(-2 * (math.pi * sigma * (freqs - f0)) ** 2)
+
+
+def morlet_band(n_fft: int, delta_t: float, wavelength: float, cycles: float,
+                rel_threshold: float = 1e-3) -> torch.Tensor:
+    """Indices of the ``rfft`` bins (length ``n_fft``) where the wavelet spectrum is above
+    ``rel_threshold`` of its peak."""
+    f = torch.fft.rfftfreq(n_fft, d=delta_t, dtype=torch.float64)
+    w = morlet_spectrum(f, wavelength, cycles)
+    idx = torch.nonzero(w > rel_threshold).flatten()
+    if idx.numel() == 0:
+        raise ValueError(f"wavelength: {wavelength:.4g} m is not resolved by bins of "
+                         f"{delta_t:.4g} m (Nyquist wavelength {2 * delta_t:.4g} m)")
+    return idx
+
+
+def morlet_filter(tau: torch.Tensor, delta_t: float, wavelength: float, cycles: float = 4.0,
+                  dim: int = 1) -> torch.Tensor:
+    """Complex Morlet-filtered transient (the phasor field), same shape, complex dtype.
+
+    Convolution along ``dim`` (time) through a zero-padded FFT, so there is no wrap-around.
+    """
+    n = tau.shape[dim]
+    sigma = morlet_sigma(wavelength, cycles)
+    n_fft = n + 2 * math.ceil(4 * sigma / delta_t) + 1
+    spec = torch.fft.fft(tau.to(torch.promote_types(tau.dtype, torch.float32)), n=n_fft,
+                         dim=dim)
+    f = torch.fft.fftfreq(n_fft, d=delta_t, dtype=torch.float64, device=tau.device)
+    w = morlet_spectrum(f, wavelength, cycles).to(spec.real.dtype)
+    shape = [1] * tau.ndim
+    shape[dim] = n_fft
+    out = torch.fft.ifft(spec * w.view(shape), dim=dim)
+    return out.narrow(dim, 0, n)

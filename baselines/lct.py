@@ -1,0 +1,216 @@
+"""The confocal light-cone transform (O'Toole, Lindell, Wetzstein, Nature 555:338, 2018).
+
+With ``d = l / 2`` the one-way distance of path ``l``, ``v = d^2`` and ``u = z^2``, the
+confocal transient of an albedo volume with fall-off ``1 / r^(2p)`` (``p = 2`` *diffuse*,
+``p = 1`` *retroreflective*) satisfies::
+
+    v^((2p - 1) / 2) tau(2 sqrt(v)) = int (1 / (2 sqrt(u))) rho(x, y, sqrt(u))
+                                          delta((x' - x)^2 + (y' - y)^2 + u - v) dx dy du
+
+a 3-D convolution in ``(v, y, x)``. :class:`LCT` resamples the time window onto a uniform
+``v`` grid (area-weighted: each bin's counts are spread over the ``v`` cells its path
+interval covers, so early bins do not alias), applies the power of ``v``, deconvolves with a
+Wiener filter ``conj(K) / (|K|^2 + 1 / snr)`` on a zero-padded grid (``method='wiener'``) or
+correlates with ``K`` (``method='bp'``, the back-projection variant: the exact adjoint of the
+light-cone forward model), interpolates ``u`` back to the depth planes and undoes
+``1 / (2 sqrt(u))``.
+
+The kernel ``K`` is the discretised light cone ``delta(r^2 + u - v)`` on the scan lattice,
+normalised to unit L2 norm (so ``snr`` is relative to a unit mean spectral power). Any ``T``
+works; FFT lengths are rounded up to sizes with small prime factors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from baselines.geometry import Scan
+
+RADIOMETRY = ("diffuse", "retroreflective")
+
+
+def fast_len(n: int) -> int:
+    """Smallest ``m >= n`` whose prime factors are 2, 3 and 5."""
+    m = max(1, int(n))
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+        m += 1
+
+
+def confocal_axes(scan: Scan, method: str):
+    """The scan's regular axes, or a clear error when the method cannot use the scan."""
+    if scan.kind != "confocal":
+        raise ValueError(f"{method}: needs a confocal scan, got {scan.kind!r}; convert with "
+                         f"baselines.nmo.to_confocal first")
+    axes = scan.axes
+    if axes is None:
+        raise ValueError(f"sensor_grid: {method} needs a regular planar scan grid on z = 0")
+    return axes
+
+
+def overlap_matrix(src_edges: torch.Tensor, dst_edges: torch.Tensor) -> torch.Tensor:
+    """``(n_dst, n_src)`` fraction of each source interval that lies in each target cell."""
+    a0, a1 = src_edges[:-1], src_edges[1:]
+    b0, b1 = dst_edges[:-1], dst_edges[1:]
+    lo = torch.maximum(a0[None, :], b0[:, None])
+    hi = torch.minimum(a1[None, :], b1[:, None])
+    return (hi - lo).clamp_min(0) / (a1 - a0).clamp_min(1e-300)[None, :]
+
+
+def interp_matrix(x_src: torch.Tensor, x_dst: torch.Tensor) -> torch.Tensor:
+    """``(n_dst, n_src)`` linear interpolation from sorted samples (zero outside)."""
+    n = x_src.numel()
+    m = torch.zeros(x_dst.numel(), n, dtype=torch.float64)
+    if n == 1:
+        m[:, 0] = 1.0
+        return m
+    j = torch.searchsorted(x_src, x_dst).clamp(1, n - 1)
+    x0, x1 = x_src[j - 1], x_src[j]
+    w = ((x_dst - x0) / (x1 - x0)).clamp(0, 1)
+    inside = (x_dst >= x_src[0] - 1e-12) & (x_dst <= x_src[-1] + 1e-12)
+    rows = torch.arange(x_dst.numel())
+    m[rows, j - 1] = torch.where(inside, 1 - w, torch.zeros_like(w))
+    m[rows, j] += torch.where(inside, w, torch.zeros_like(w))
+    return m
+
+
+class LCT(nn.Module):
+    """Light-cone transform reconstruction of a confocal scan (O'Toole et al. 2018).
+
+    Parameters
+    ----------
+    scan : Scan
+        Confocal scan on a regular wall grid.
+    z_range : (float, float), optional
+        Depths to reconstruct (m); default :meth:`Scan.default_z_range`. Time is cropped to
+        the paths this range can produce before any FFT.
+    z : torch.Tensor, optional
+        ``(Z,)`` output depth planes; default planes every ``delta_t / 2`` over ``z_range``.
+    snr : float
+        Wiener signal-to-noise ratio (ignored by ``method='bp'``).
+    radiometry : {'diffuse', 'retroreflective'}
+        Fall-off ``1/r^4`` or ``1/r^2``.
+    method : {'wiener', 'bp'}
+        Deconvolution, or the back-projection variant (correlation with the kernel).
+    oversample : float
+        ``v`` cells per time bin of the window (1 keeps the FFT size of the data).
+
+    Notes
+    -----
+    ``forward(tau)``: ``(B, T, H, W)`` -> ``(B, Z, H, W)`` on the scan grid. Linear in
+    ``tau``, differentiable; float64 stays float64. :meth:`A` and :meth:`A_adjoint` expose
+    the light-cone model in the transient window (``A_adjoint`` is ``method='bp'``).
+    """
+
+    def __init__(self, scan: Scan, z_range=None, *, z=None, snr: float = 10.0,
+                 radiometry: str = "diffuse", method: str = "wiener", oversample: float = 1.0):
+        super().__init__()
+        axes = confocal_axes(scan, "lct")
+        if radiometry not in RADIOMETRY:
+            raise ValueError(f"radiometry: expected one of {RADIOMETRY}, got {radiometry!r}")
+        if method not in ("wiener", "bp"):
+            raise ValueError(f"method: expected 'wiener' or 'bp', got {method!r}")
+        if not snr > 0:
+            raise ValueError(f"snr: expected > 0, got {snr}")
+        self.scan, self.method, self.snr, self.radiometry = scan, method, float(snr), radiometry
+        z_lo, z_hi = scan.default_z_range() if z_range is None else map(float, z_range)
+        if not (0 < z_lo < z_hi):
+            raise ValueError(f"z_range: expected 0 < zmin < zmax, got ({z_lo}, {z_hi})")
+        dt = scan.delta_t
+        self.k0, self.k1 = scan.bin_window((z_lo, z_hi))
+        n = self.k1 - self.k0
+        edges = scan.t_start + (self.k0 + torch.arange(n + 1, dtype=torch.float64)) * dt
+        edges = edges.clamp_min(0)
+        d_edges = edges / 2
+        v_lo, v_hi = float(d_edges[0]) ** 2, float(d_edges[-1]) ** 2
+        m = max(2, int(math.ceil(n * float(oversample))))
+        dv = (v_hi - v_lo) / m
+        v_edges = v_lo + torch.arange(m + 1, dtype=torch.float64) * dv
+        v_c = v_lo + (torch.arange(m, dtype=torch.float64) + 0.5) * dv
+        p = 2 if radiometry == "diffuse" else 1
+        frac = overlap_matrix(d_edges ** 2, v_edges)  # (M, n) over v intervals
+        d_c = (d_edges[:-1] + d_edges[1:]) / 2
+        resample = frac * (d_c[None, :] / dv) * v_c[:, None] ** ((2 * p - 1) / 2)
+        self.register_buffer("resample", resample, persistent=False)  # (M, n)
+        # output depth planes
+        if z is None:
+            nz = max(2, int(round((z_hi - z_lo) / (dt / 2))))
+            z = z_lo + (torch.arange(nz, dtype=torch.float64) + 0.5) * (z_hi - z_lo) / nz
+        z = torch.as_tensor(z, dtype=torch.float64).flatten()
+        if not (z > 0).all():
+            raise ValueError("z: depth planes must be > 0")
+        self.register_buffer("z", z, persistent=False)
+        unresample = interp_matrix(v_c, z ** 2) * (2 * z)[:, None]  # (Z, M)
+        self.register_buffer("unresample", unresample, persistent=False)
+        # light-cone kernel on the padded grid
+        h, w = scan.grid_shape
+        self.m, self.hw = m, (h, w)
+        self.pad = (fast_len(2 * m - 1), fast_len(2 * h - 1), fast_len(2 * w - 1))
+        lv, ly, lx = self.pad
+        oy = torch.arange(-(h - 1), h, dtype=torch.float64)
+        ox = torch.arange(-(w - 1), w, dtype=torch.float64)
+        r2 = (oy[:, None] * axes.dy) ** 2 + (ox[None, :] * axes.dx) ** 2
+        mv = torch.floor(r2 / dv + 0.5).long()
+        keep = mv < m
+        psf = torch.zeros(lv, ly, lx, dtype=torch.float64)
+        iy = (oy.long()[:, None].expand_as(mv)) % ly
+        ix = (ox.long()[None, :].expand_as(mv)) % lx
+        psf.index_put_((mv[keep], iy[keep], ix[keep]), torch.ones(int(keep.sum()),
+                                                                 dtype=torch.float64),
+                       accumulate=True)
+        psf = psf / psf.norm()
+        kf = torch.fft.rfftn(psf)
+        self.register_buffer("kernel_f", kf, persistent=False)
+        if method == "wiener":
+            filt = kf.conj() / (kf.abs() ** 2 + 1.0 / self.snr)
+        else:
+            filt = kf.conj()
+        self.register_buffer("filter_f", filt, persistent=False)
+
+    # ------------------------------------------------------------------ helpers
+    def _fft_apply(self, x: torch.Tensor, spec: torch.Tensor) -> torch.Tensor:
+        """``(B, M, H, W)`` -> same, multiplied by ``spec`` on the padded grid."""
+        cdt = torch.complex128 if x.dtype == torch.float64 else torch.complex64
+        f = torch.fft.rfftn(x, s=self.pad, dim=(1, 2, 3))
+        out = torch.fft.irfftn(f * spec.to(device=x.device, dtype=cdt)[None], s=self.pad,
+                               dim=(1, 2, 3))
+        h, w = self.hw
+        return out[:, :self.m, :h, :w]
+
+    def _window(self, tau: torch.Tensor) -> torch.Tensor:
+        return tau[:, self.k0:self.k1]
+
+    def _mat(self, mat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        return torch.einsum("mn,bnhw->bmhw", mat.to(device=x.device, dtype=x.dtype), x)
+
+    # ------------------------------------------------------------------ operators
+    def A(self, volume: torch.Tensor) -> torch.Tensor:
+        """Light-cone model: ``(B, Z, H, W)`` on :attr:`z` -> ``(B, n, H, W)`` window."""
+        g = self._mat(self.unresample.T, volume)
+        g = self._fft_apply(g, self.kernel_f)
+        return self._mat(self.resample.T, g)
+
+    def A_adjoint(self, tau_window: torch.Tensor) -> torch.Tensor:
+        """Exact adjoint of :meth:`A`: ``(B, n, H, W)`` window -> ``(B, Z, H, W)``."""
+        g = self._mat(self.resample, tau_window)
+        g = self._fft_apply(g, self.kernel_f.conj())
+        return self._mat(self.unresample, g)
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        tau = self.scan.check(tau)
+        g = self._mat(self.resample, self._window(tau))
+        g = self._fft_apply(g, self.filter_f)
+        return self._mat(self.unresample, g)
+
+
+def lct(tau: torch.Tensor, scan: Scan, z_range=None, **kwargs) -> torch.Tensor:
+    """Functional form of :class:`LCT`: ``(B, T, H, W)`` -> ``(B, Z, H, W)``."""
+    return LCT(scan, z_range, **kwargs)(tau)

@@ -1,0 +1,201 @@
+"""Phasor-field reconstructions (Liu et al., Nature 572:620, 2019; Nature Comms 11:1645, 2020).
+
+The phasor field is the transient filtered in time with a complex Morlet wavelet of central
+wavelength ``lambda`` (default: twice the scan spacing). Two ways to image it:
+
+- :func:`phasor_backprojection` (``pf``): back-project the complex filtered transient
+  (:mod:`baselines.backprojection`) and take the magnitude.
+- :func:`rsd` (fast Rayleigh-Sommerfeld diffraction): Fourier-transform the transient in
+  time, keep the wavelet's band, and propagate each frequency ``f`` from the wall to every
+  depth plane as a 2-D convolution with the RSD kernel ``exp(2 pi i f' r) / r``, evaluated
+  in the 2-D Fourier domain by its angular spectrum
+  ``exp(2 pi i z sqrt(f'^2 - kx^2 - ky^2))`` on a zero-padded grid. In path units a confocal
+  scan travels the hidden leg twice, so ``f' = 2 f``; a single-laser scan propagates from the
+  sensor grid with ``f' = f`` and adds the laser leg's phase ``exp(2 pi i f |x - l|)`` per
+  voxel. The magnitude of the sum over frequencies is the image.
+
+The time window is cropped to the paths the volume can produce before any FFT; the crop's
+offset enters the phases exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from baselines.backprojection import BackProjection
+from baselines.filters import morlet_band, morlet_filter, morlet_spectrum
+from baselines.geometry import Scan, VoxelGrid
+
+
+def default_wavelength(scan: Scan) -> float:
+    """Twice the scan spacing (the larger of the two axes; mean spacing if irregular)."""
+    axes = scan.axes
+    if axes is not None:
+        h, w = axes.shape
+        sp = [s for s, n in ((axes.dx, w), (axes.dy, h)) if n > 1]
+        return 2 * max(sp) if sp else 2 * axes.dx
+    g = scan.sensor_grid.reshape(-1, 3)
+    d = torch.cdist(g, g)
+    d.fill_diagonal_(float("inf"))
+    return 2 * float(d.min(1).values.mean())
+
+
+def phasor_backprojection(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *,
+                          wavelength: float | None = None, cycles: float = 4.0,
+                          **bp_kwargs) -> torch.Tensor:
+    """Morlet-filtered back-projection: ``|BP(tau * morlet)|``, ``(B, Z, Y, X)`` real.
+
+    Parameters
+    ----------
+    tau : torch.Tensor
+        ``(B, *scan.transient_shape)`` transient.
+    scan, voxels
+        Geometry (:class:`~baselines.geometry.Scan`, :class:`~baselines.geometry.VoxelGrid`).
+    wavelength : float, optional
+        Central wavelength (m of path); default :func:`default_wavelength`.
+    cycles : float
+        Periods of the wavelet within +-3 sigma of its envelope.
+    **bp_kwargs
+        Passed to :class:`~baselines.backprojection.BackProjection` (``weighting`` ...).
+    """
+    return PhasorBackProjection(scan, voxels, wavelength=wavelength, cycles=cycles,
+                                **bp_kwargs)(tau)
+
+
+class PhasorBackProjection(nn.Module):
+    """:func:`phasor_backprojection` as a module (geometry tables computed once)."""
+
+    def __init__(self, scan: Scan, voxels: VoxelGrid, *, wavelength: float | None = None,
+                 cycles: float = 4.0, **bp_kwargs):
+        super().__init__()
+        self.scan = scan
+        self.wavelength = default_wavelength(scan) if wavelength is None else float(wavelength)
+        self.cycles = float(cycles)
+        self.bp = BackProjection(scan, voxels, **bp_kwargs)
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        tau = self.scan.check(tau)
+        b = tau.shape[0]
+        ph = morlet_filter(tau, self.scan.delta_t, self.wavelength, self.cycles, dim=1)
+        both = torch.cat([ph.real, ph.imag], 0).to(tau.dtype)
+        v = self.bp(both)
+        return torch.sqrt(v[:b] ** 2 + v[b:] ** 2)
+
+
+# ---------------------------------------------------------------------------- RSD
+def _check_rsd_scan(scan: Scan):
+    if scan.kind == "exhaustive":
+        raise ValueError("rsd: exhaustive captures are not supported directly; convert them "
+                         "with baselines.nmo.to_confocal first")
+    axes = scan.axes
+    if axes is None:
+        raise ValueError("sensor_grid: rsd needs a regular planar scan grid on z = 0")
+    return axes
+
+
+class RSD(nn.Module):
+    """Fast phasor-field RSD reconstruction (Liu et al. 2020) onto the scan grid.
+
+    Parameters
+    ----------
+    scan : Scan
+        Confocal or single-laser scan on a regular wall grid.
+    z : torch.Tensor
+        ``(Z,)`` depth planes (m), all > 0.
+    wavelength : float, optional
+        Central wavelength (m of path); default twice the scan spacing.
+    cycles : float
+        Periods of the wavelet within +-3 sigma.
+    pad : int
+        Lateral zero-padding factor of the 2-D FFT grid (2 avoids wrap-around of the scan).
+    z_chunk : int
+        Depth planes propagated at once (bounds memory).
+
+    Notes
+    -----
+    ``forward(tau)`` maps ``(B, T, H, W)`` to a real ``(B, Z, H, W)`` magnitude volume on
+    the scan's own lateral grid. Differentiable; complex arithmetic runs in complex64 for
+    float32 input and complex128 for float64.
+    """
+
+    def __init__(self, scan: Scan, z, *, wavelength: float | None = None, cycles: float = 4.0,
+                 pad: int = 2, z_chunk: int = 8):
+        super().__init__()
+        self.axes = _check_rsd_scan(scan)
+        self.scan = scan
+        z = torch.as_tensor(z, dtype=torch.float64).flatten()
+        if z.numel() == 0 or not (z > 0).all():
+            raise ValueError("z: expected a non-empty set of depths > 0")
+        self.register_buffer("z", z, persistent=False)
+        self.wavelength = default_wavelength(scan) if wavelength is None else float(wavelength)
+        self.cycles, self.pad, self.z_chunk = float(cycles), int(pad), int(z_chunk)
+        h, w = scan.grid_shape
+        xy_box = (self.axes.x0, self.axes.x0 + (w - 1) * self.axes.dx,
+                  self.axes.y0, self.axes.y0 + (h - 1) * self.axes.dy)
+        self.k0, self.k1 = scan.bin_window((float(z.min()), float(z.max())), xy_box)
+        n_win = self.k1 - self.k0
+        self.band = morlet_band(n_win, scan.delta_t, self.wavelength, self.cycles)
+        f = torch.fft.rfftfreq(n_win, d=scan.delta_t, dtype=torch.float64)[self.band]
+        self.register_buffer("f", f, persistent=False)
+        # phase of the crop's first bin centre, and the wavelet's weights
+        l0 = scan.t_start + (self.k0 + 0.5) * scan.delta_t
+        shift = torch.exp(-2j * math.pi * f * l0) * morlet_spectrum(f, self.wavelength,
+                                                                    self.cycles)
+        self.register_buffer("weights", shift, persistent=False)
+        ny, nx = self.pad * h, self.pad * w
+        ky = torch.fft.fftfreq(ny, d=self.axes.dy, dtype=torch.float64)
+        kx = torch.fft.fftfreq(nx, d=self.axes.dx, dtype=torch.float64)
+        self.register_buffer("k2", ky[:, None] ** 2 + kx[None, :] ** 2, persistent=False)
+        if scan.kind == "single_laser":
+            laser = scan.lasers()[0]
+            ys = self.axes.y0 + torch.arange(h, dtype=torch.float64) * self.axes.dy
+            xs = self.axes.x0 + torch.arange(w, dtype=torch.float64) * self.axes.dx
+            r_l = torch.sqrt((xs[None, None, :] - laser[0]) ** 2
+                             + (ys[None, :, None] - laser[1]) ** 2
+                             + (z[:, None, None] - laser[2]) ** 2)
+            self.register_buffer("r_l", r_l, persistent=False)  # (Z, H, W)
+        else:
+            self.r_l = None
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        tau = self.scan.check(tau)
+        b = tau.shape[0]
+        h, w = self.scan.grid_shape
+        ny, nx = self.pad * h, self.pad * w
+        cdt = torch.complex128 if tau.dtype == torch.float64 else torch.complex64
+        rdt = torch.float64 if tau.dtype == torch.float64 else torch.float32
+        dev = tau.device
+        win = tau[:, self.k0:self.k1].to(rdt)
+        spec = torch.fft.rfft(win, dim=1)[:, self.band.to(dev)]  # (B, F, H, W)
+        spec = spec * self.weights.to(device=dev, dtype=cdt)[None, :, None, None]
+        pspec = torch.fft.fft2(spec, s=(ny, nx))  # (B, F, ny, nx)
+        fprop = (2 * self.f if self.scan.kind == "confocal" else self.f).to(dev)
+        kz2 = fprop[:, None, None] ** 2 - self.k2.to(dev)[None]
+        prop_ok = kz2 > 0
+        kz = torch.sqrt(kz2.clamp_min(0))  # (F, ny, nx)
+        outs = []
+        for i in range(0, self.z.numel(), self.z_chunk):
+            zc = self.z[i:i + self.z_chunk].to(dev)
+            phase = 2 * math.pi * zc[:, None, None, None] * kz[None]  # (Zc, F, ny, nx)
+            transfer = torch.where(prop_ok[None], torch.polar(torch.ones_like(phase), phase),
+                                   torch.zeros((), dtype=cdt, device=dev)).to(cdt)
+            if self.r_l is None:
+                acc = torch.einsum("bfyx,zfyx->bzyx", pspec, transfer)
+                field = torch.fft.ifft2(acc)[..., :h, :w]
+            else:
+                prod = pspec[:, None] * transfer[None]  # (B, Zc, F, ny, nx)
+                field_f = torch.fft.ifft2(prod)[..., :h, :w]
+                rl = self.r_l[i:i + self.z_chunk].to(dev)
+                lphase = 2 * math.pi * self.f.to(dev)[None, :, None, None] * rl[:, None]
+                lp = torch.polar(torch.ones_like(lphase), lphase).to(cdt)
+                field = (field_f * lp[None]).sum(2)
+            outs.append(field.abs())
+        return torch.cat(outs, 1).to(tau.dtype)
+
+
+def rsd(tau: torch.Tensor, scan: Scan, z, **kwargs) -> torch.Tensor:
+    """Functional form of :class:`RSD`: ``(B, T, H, W)`` -> ``(B, Z, H, W)``."""
+    return RSD(scan, z, **kwargs)(tau)
