@@ -25,17 +25,21 @@ def _check_volume(v: torch.Tensor) -> torch.Tensor:
     return v
 
 
+def _pad_replicate(v: torch.Tensor, pad: tuple[int, ...]) -> torch.Tensor:
+    return F.pad(v[:, None], pad, mode="replicate")[:, 0]
+
+
 def laplacian_z(volume: torch.Tensor) -> torch.Tensor:
     """``-d^2 V / dz^2`` with the stencil ``[1, -2, 1]``: ``(B, Z, Y, X)`` -> same."""
     v = _check_volume(volume)
-    p = F.pad(v, (0, 0, 0, 0, 1, 1))
+    p = _pad_replicate(v, (0, 0, 0, 0, 1, 1))
     return 2 * v - p[:, :-2] - p[:, 2:]
 
 
 def laplacian_3d(volume: torch.Tensor) -> torch.Tensor:
     """Negative 7-point 3-D Laplacian (unit voxel spacing): ``(B, Z, Y, X)`` -> same."""
     v = _check_volume(volume)
-    p = F.pad(v, (1, 1, 1, 1, 1, 1))
+    p = _pad_replicate(v, (1, 1, 1, 1, 1, 1))
     nb = (p[:, :-2, 1:-1, 1:-1] + p[:, 2:, 1:-1, 1:-1] + p[:, 1:-1, :-2, 1:-1]
           + p[:, 1:-1, 2:, 1:-1] + p[:, 1:-1, 1:-1, :-2] + p[:, 1:-1, 1:-1, 2:])
     return 6 * v - nb
@@ -56,7 +60,7 @@ def gaussian_blur_3d(volume: torch.Tensor, sigma: float) -> torch.Tensor:
         moved = out.movedim(dim, -1)
         shp = moved.shape
         flat = moved.reshape(-1, 1, shp[-1])
-        flat = F.conv1d(F.pad(flat, (r, r)), k.view(1, 1, -1))
+        flat = F.conv1d(F.pad(flat, (r, r), mode="replicate"), k.view(1, 1, -1))
         out = flat.reshape(shp).movedim(-1, dim)
     return out
 

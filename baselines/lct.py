@@ -82,6 +82,23 @@ def interp_matrix(x_src: torch.Tensor, x_dst: torch.Tensor) -> torch.Tensor:
     return m
 
 
+def apply_along_time(mat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``(B, n, H, W)`` -> ``(B, m, H, W)`` by a (sparse) ``(m, n)`` matrix along dim 1.
+
+    The resampling matrices are banded, so a sparse product costs ``O(nnz H W)`` instead of
+    ``O(m n H W)``; differentiable in ``x``.
+    """
+    b, n, h, w = x.shape
+    flat = x.permute(1, 0, 2, 3).reshape(n, b * h * w)
+    m = mat.to(device=x.device, dtype=x.dtype)
+    out = torch.sparse.mm(m, flat) if m.is_sparse else m @ flat
+    return out.reshape(-1, b, h, w).permute(1, 0, 2, 3)
+
+
+def _sparse(mat: torch.Tensor) -> torch.Tensor:
+    return mat.to_sparse_coo().coalesce()
+
+
 class LCT(nn.Module):
     """Light-cone transform reconstruction of a confocal scan (O'Toole et al. 2018).
 
@@ -139,7 +156,8 @@ class LCT(nn.Module):
         frac = overlap_matrix(d_edges ** 2, v_edges)  # (M, n) over v intervals
         d_c = (d_edges[:-1] + d_edges[1:]) / 2
         resample = frac * (d_c[None, :] / dv) * v_c[:, None] ** ((2 * p - 1) / 2)
-        self.register_buffer("resample", resample, persistent=False)  # (M, n)
+        self.register_buffer("resample", _sparse(resample), persistent=False)  # (M, n)
+        self.register_buffer("resample_t", _sparse(resample.T), persistent=False)
         # output depth planes
         if z is None:
             nz = max(2, int(round((z_hi - z_lo) / (dt / 2))))
@@ -149,7 +167,8 @@ class LCT(nn.Module):
             raise ValueError("z: depth planes must be > 0")
         self.register_buffer("z", z, persistent=False)
         unresample = interp_matrix(v_c, z ** 2) * (2 * z)[:, None]  # (Z, M)
-        self.register_buffer("unresample", unresample, persistent=False)
+        self.register_buffer("unresample", _sparse(unresample), persistent=False)
+        self.register_buffer("unresample_t", _sparse(unresample.T), persistent=False)
         # light-cone kernel on the padded grid
         h, w = scan.grid_shape
         self.m, self.hw = m, (h, w)
@@ -189,14 +208,14 @@ class LCT(nn.Module):
         return tau[:, self.k0:self.k1]
 
     def _mat(self, mat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        return torch.einsum("mn,bnhw->bmhw", mat.to(device=x.device, dtype=x.dtype), x)
+        return apply_along_time(mat, x)
 
     # ------------------------------------------------------------------ operators
     def A(self, volume: torch.Tensor) -> torch.Tensor:
         """Light-cone model: ``(B, Z, H, W)`` on :attr:`z` -> ``(B, n, H, W)`` window."""
-        g = self._mat(self.unresample.T, volume)
+        g = self._mat(self.unresample_t, volume)
         g = self._fft_apply(g, self.kernel_f)
-        return self._mat(self.resample.T, g)
+        return self._mat(self.resample_t, g)
 
     def A_adjoint(self, tau_window: torch.Tensor) -> torch.Tensor:
         """Exact adjoint of :meth:`A`: ``(B, n, H, W)`` window -> ``(B, Z, H, W)``."""

@@ -39,8 +39,9 @@ _OPTIONS = {
 
 def default_depth_planes(z_range: tuple[float, float], delta_t: float) -> int:
     """Planes one bin width apart (``delta_t`` of path is ``delta_t / 2`` of confocal depth,
-    so this is half the native depth resolution), between 16 and 256."""
-    return int(min(256, max(16, round((z_range[1] - z_range[0]) / delta_t))))
+    so this is half the native depth resolution), between 16 and 128 (the voxel methods'
+    cost grows with the number of planes)."""
+    return int(min(128, max(16, round((z_range[1] - z_range[0]) / delta_t))))
 
 
 def plane_centres(z_range: tuple[float, float], n: int) -> torch.Tensor:

@@ -174,25 +174,45 @@ class RSD(nn.Module):
         pspec = torch.fft.fft2(spec, s=(ny, nx))  # (B, F, ny, nx)
         fprop = (2 * self.f if self.scan.kind == "confocal" else self.f).to(dev)
         kz2 = fprop[:, None, None] ** 2 - self.k2.to(dev)[None]
-        prop_ok = kz2 > 0
-        kz = torch.sqrt(kz2.clamp_min(0))  # (F, ny, nx)
+        prop_ok = kz2 > 0  # evanescent components are dropped
+        kz = torch.sqrt(kz2.clamp_min(0))  # (F, ny, nx), float64
+
+        def transfer(z):  # (Zc,) -> (Zc, F, ny, nx) angular-spectrum propagator
+            ph = 2 * math.pi * z[:, None, None, None] * kz[None]
+            t = torch.polar(torch.ones_like(ph), ph)
+            return torch.where(prop_ok[None], t, torch.zeros((), dtype=t.dtype,
+                                                              device=dev)).to(cdt)
+
+        z = self.z.to(dev)
         outs = []
-        for i in range(0, self.z.numel(), self.z_chunk):
-            zc = self.z[i:i + self.z_chunk].to(dev)
-            phase = 2 * math.pi * zc[:, None, None, None] * kz[None]  # (Zc, F, ny, nx)
-            transfer = torch.where(prop_ok[None], torch.polar(torch.ones_like(phase), phase),
-                                   torch.zeros((), dtype=cdt, device=dev)).to(cdt)
-            if self.r_l is None:
-                acc = torch.einsum("bfyx,zfyx->bzyx", pspec, transfer)
-                field = torch.fft.ifft2(acc)[..., :h, :w]
+        if self.r_l is None:
+            # confocal: sum over frequencies in the Fourier domain, one inverse FFT per plane;
+            # on evenly spaced planes the propagator advances by one complex product per plane
+            dz = z[1:] - z[:-1] if z.numel() > 1 else z[:0]
+            even = dz.numel() == 0 or bool((dz - dz[0]).abs().max() <= 1e-9 * z.abs().max())
+            if even and z.numel() > 1:
+                cur = pspec * transfer(z[:1])  # (B, F, ny, nx)
+                step = transfer(dz[:1])[0]
+                acc = []
+                for j in range(z.numel()):
+                    acc.append(cur.sum(1))
+                    if j + 1 < z.numel():
+                        cur = cur * step
+                field = torch.fft.ifft2(torch.stack(acc, 1))[..., :h, :w]
+                outs.append(field.abs())
             else:
-                prod = pspec[:, None] * transfer[None]  # (B, Zc, F, ny, nx)
-                field_f = torch.fft.ifft2(prod)[..., :h, :w]
+                for i in range(0, z.numel(), self.z_chunk):
+                    tr = transfer(z[i:i + self.z_chunk])
+                    acc = (pspec[:, None] * tr[None]).sum(2)
+                    outs.append(torch.fft.ifft2(acc)[..., :h, :w].abs())
+        else:
+            for i in range(0, z.numel(), self.z_chunk):
+                tr = transfer(z[i:i + self.z_chunk])
+                field_f = torch.fft.ifft2(pspec[:, None] * tr[None])[..., :h, :w]
                 rl = self.r_l[i:i + self.z_chunk].to(dev)
                 lphase = 2 * math.pi * self.f.to(dev)[None, :, None, None] * rl[:, None]
                 lp = torch.polar(torch.ones_like(lphase), lphase).to(cdt)
-                field = (field_f * lp[None]).sum(2)
-            outs.append(field.abs())
+                outs.append((field_f * lp[None]).sum(2).abs())
         return torch.cat(outs, 1).to(tau.dtype)
 
 

@@ -123,6 +123,49 @@ def cmd_demo(args) -> int:
     return cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=0))
 
 
+def _method_options(args) -> dict:
+    opts = {}
+    m = args.method
+    if args.snr is not None:
+        if m != "lct":
+            raise NlosError("--snr applies to --method lct only")
+        opts["snr"] = args.snr
+    if args.filter is not None:
+        if m != "fbp":
+            raise NlosError("--filter applies to --method fbp only")
+        opts["filter"] = args.filter
+    if args.wavelength is not None:
+        if m not in ("pf", "rsd"):
+            raise NlosError("--wavelength applies to --method pf and rsd only")
+        opts["wavelength"] = args.wavelength
+    return opts
+
+
+def cmd_reconstruct(args) -> int:
+    from nlosnet.io import read_capture
+    from nlosnet.reconstruct import reconstruct_capture, write_result
+
+    cap = read_capture(args.capture, index=args.index)
+    res = reconstruct_capture(cap, args.method, zmin=args.zmin, zmax=args.zmax,
+                              depth_planes=args.depth_planes, dtype=args.dtype,
+                              mask_fraction=args.mask_fraction, **_method_options(args))
+    extra = {"capture": Path(args.capture).name,
+             "capture_format": cap.metadata.get("format")}
+    out = write_result(args.out, res, with_volume=not args.no_volume, extra=extra)
+    print(f"{args.capture}: {args.method} in {res.runtime_s:.3f} s, "
+          f"{len(res.z)} planes over [{res.z[0]:.3g}, {res.z[-1]:.3g}] m, "
+          f"{int(res.mask.sum())}/{res.mask.size} pixels on the mask -> {out}")
+    if args.png:
+        from nlosnet.figures import reconstruction_figure
+
+        reconstruction_figure(args.png, res.volume, res.z, res.depth, res.albedo, res.mask,
+                              cap.sensor_grid_xyz,
+                              title=f"{Path(args.capture).name}: {args.method} "
+                                    f"({res.runtime_s:.2f} s)")
+        print(f"figure -> {args.png}")
+    return 0
+
+
 # ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -159,6 +202,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--photons", type=float, default=1e4,
                    help="mean expected counts per scan point (default 1e4)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("reconstruct", help="classical reconstruction of a capture",
+                       description="Reconstruct a capture with a classical method and write "
+                                   "depth, mask, albedo (and the volume) to an HDF5 file. "
+                                   "Direct light is gated and the depth range chosen from "
+                                   "the capture when not given.")
+    p.add_argument("capture", help="capture file in any supported format")
+    p.add_argument("--method", required=True, choices=("bp", "fbp", "pf", "rsd", "lct", "fk"),
+                   help="bp back-projection, fbp filtered BP, pf phasor (Morlet) BP, rsd fast "
+                        "phasor RSD, lct light-cone transform, fk f-k migration")
+    p.add_argument("--zmin", type=float, help="nearest depth (m; default from the capture)")
+    p.add_argument("--zmax", type=float, help="farthest depth (m; default: what the time "
+                                              "window reaches)")
+    p.add_argument("--depth-planes", type=int, help="number of depth planes")
+    p.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    p.add_argument("--mask-fraction", type=float, default=0.25,
+                   help="mask: albedo above this fraction of its peak (default 0.25)")
+    p.add_argument("--snr", type=float, help="lct: Wiener SNR (default 10)")
+    p.add_argument("--filter", choices=("laplacian_z", "laplacian", "log"),
+                   help="fbp: volume filter (default laplacian)")
+    p.add_argument("--wavelength", type=float, help="pf/rsd: wavelength (m; default twice "
+                                                   "the scan spacing)")
+    p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
+    p.add_argument("--no-volume", action="store_true", help="do not store the volume")
+    p.add_argument("--out", required=True, help="output reconstruction .h5")
+    p.add_argument("--png", help="also write a figure (front, top, depth)")
+    p.set_defaults(func=cmd_reconstruct)
     return parser
 
 

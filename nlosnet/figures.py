@@ -1,0 +1,83 @@
+"""Figures of reconstructions (matplotlib, imported lazily; written atomically).
+
+:func:`reconstruction_figure` draws three panels: the front view (maximum over depth, the
+wall seen from the hidden side's opposite, x to the right and y up), the top view (maximum
+over y: x to the right, depth up) and the depth map (colour = depth, brightness = albedo,
+pixels off the mask dimmed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from nlosnet.io.atomic import atomic_path
+
+
+def _extent_xy(grid: np.ndarray) -> list[float]:
+    xs, ys = grid[0, :, 0], grid[:, 0, 1]
+    dx = (xs[-1] - xs[0]) / max(1, len(xs) - 1) if len(xs) > 1 else 1.0
+    dy = (ys[-1] - ys[0]) / max(1, len(ys) - 1) if len(ys) > 1 else 1.0
+    return [xs[0] - dx / 2, xs[-1] + dx / 2, ys[0] - dy / 2, ys[-1] + dy / 2]
+
+
+def reconstruction_figure(path, volume: np.ndarray, z: np.ndarray, depth: np.ndarray,
+                          albedo: np.ndarray, mask: np.ndarray, sensor_grid: np.ndarray, *,
+                          title: str = "", dpi: int = 110) -> Path:
+    """Write a PNG of a reconstruction.
+
+    Parameters
+    ----------
+    path : path-like
+        Output ``.png``.
+    volume : numpy.ndarray
+        ``(Z, H, W)`` on the sensor grid.
+    z : numpy.ndarray
+        ``(Z,)`` depths (m).
+    depth, albedo, mask : numpy.ndarray
+        ``(H, W)`` maps.
+    sensor_grid : numpy.ndarray
+        ``(H, W, 3)`` wall positions of the map pixels (m).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
+
+    vol = np.abs(np.asarray(volume, np.float64))
+    peak = vol.max() if vol.size and vol.max() > 0 else 1.0
+    front = vol.max(axis=0) / peak
+    top = vol.max(axis=1) / peak  # (Z, W)
+    ext = _extent_xy(np.asarray(sensor_grid))
+    z = np.asarray(z, np.float64)
+    dz = (z[-1] - z[0]) / max(1, len(z) - 1) if len(z) > 1 else 0.01
+    fig, axes = plt.subplots(1, 3, figsize=(12.5, 4.4), constrained_layout=True)
+    ax = axes[0]
+    im = ax.imshow(front, origin="lower", extent=ext, cmap="inferno", vmin=0, vmax=1)
+    ax.set(title="front: max over depth", xlabel="x (m)", ylabel="y (m)")
+    fig.colorbar(im, ax=ax, shrink=0.8, label="relative intensity")
+    ax = axes[1]
+    im = ax.imshow(top, origin="lower", aspect="auto", cmap="inferno", vmin=0, vmax=1,
+                   extent=[ext[0], ext[1], z[0] - dz / 2, z[-1] + dz / 2])
+    ax.set(title="top: max over y", xlabel="x (m)", ylabel="depth z (m)")
+    fig.colorbar(im, ax=ax, shrink=0.8, label="relative intensity")
+    ax = axes[2]
+    norm = Normalize(vmin=float(z[0]), vmax=float(z[-1]))
+    rgba = plt.get_cmap("viridis")(norm(np.asarray(depth, np.float64)))
+    a = np.clip(np.asarray(albedo, np.float64), 0, 1)
+    shade = np.where(np.asarray(mask, bool), 0.35 + 0.65 * a, 0.12)
+    rgba[..., :3] *= shade[..., None]
+    ax.imshow(rgba, origin="lower", extent=ext)
+    ax.set(title="depth (brightness = albedo, dim = off mask)", xlabel="x (m)",
+           ylabel="y (m)")
+    sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
+    fig.colorbar(sm, ax=ax, shrink=0.8, label="depth z (m)")
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
+    return path

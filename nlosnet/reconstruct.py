@@ -1,0 +1,190 @@
+"""Classical reconstructions of a :class:`~nlosnet.capture.Capture` (the CLI's engine).
+
+Turns a capture into the tensors and geometry of :mod:`baselines`, applies the defaults of
+``conventions.md`` that make every method work with no flags, runs the method and returns the
+maps on the capture's own sensor grid:
+
+- direct light gated: bins whose path is shorter than ``metadata['direct_light_path_m']``
+  (recorded by the Stanford reader: its first 600 native bins) are dropped;
+- depth range: from the gate (or the capture's hidden-volume bounds) to the farthest depth
+  the time window reaches, unless given;
+- long windows are binned in time so that at most ``max_bins`` bins remain (the Stanford
+  captures' 4 ps bins become 12 ps);
+- radiometry from ``metadata['radiometry']`` (``'retroreflective'`` for the Stanford
+  captures, ``'diffuse'`` otherwise).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nlosnet.capture import Capture
+from nlosnet.errors import CaptureError
+
+log = logging.getLogger(__name__)
+
+METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+DEFAULT_MAX_BINS = 512
+DEFAULT_MASK_FRACTION = 0.25
+
+
+@dataclass
+class Result:
+    """A reconstruction: maps ``(H, W)`` on the capture's sensor grid, and its volume."""
+
+    method: str
+    depth: np.ndarray
+    albedo: np.ndarray
+    mask: np.ndarray
+    volume: np.ndarray  # (Z, H, W) on the sensor grid
+    z: np.ndarray  # (Z,)
+    runtime_s: float
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+def scan_of(capture: Capture):
+    """The :class:`baselines.geometry.Scan` of a capture (imports torch)."""
+    import torch
+
+    from baselines.geometry import Scan
+
+    lg = None if capture.kind == "confocal" else torch.as_tensor(capture.laser_grid_xyz,
+                                                                  dtype=torch.float64)
+    return Scan(capture.kind, torch.as_tensor(capture.sensor_grid_xyz, dtype=torch.float64),
+                capture.delta_t, capture.t_start, capture.n_bins, lg)
+
+
+def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = None,
+            max_bins: int = DEFAULT_MAX_BINS) -> tuple[Capture, tuple[float, float], dict]:
+    """Gate direct light, choose the depth range and bin long windows.
+
+    Returns
+    -------
+    (Capture, (zmin, zmax), dict)
+        The capture to reconstruct, the depth range, and what was done (for metadata).
+    """
+    notes: dict[str, Any] = {}
+    cap = capture
+    gate = cap.metadata.get("direct_light_path_m")
+    if gate is not None and gate > cap.t_start:
+        cap = cap.crop_time(path_min=float(gate))
+        notes["gated_below_path_m"] = float(gate)
+    scan = scan_of(cap)
+    vb = cap.volume_bounds
+    z_near = None
+    if zmin is not None:
+        z_near = float(zmin)
+    elif vb is not None:
+        z_near = float(vb[0][2])
+    elif gate is not None:
+        z_near = float(gate) / 2
+    try:
+        lo, hi = scan.default_z_range(z_near)
+    except ValueError as exc:
+        raise CaptureError(str(exc), file=capture.source, field="transient") from None
+    if zmax is not None:
+        hi = float(zmax)
+    elif vb is not None:
+        hi = min(hi, float(vb[1][2]))
+    if not (0 < lo < hi):
+        raise CaptureError(f"depth range [{lo:.4g}, {hi:.4g}] m is empty; expected "
+                           f"0 < zmin < zmax", file=capture.source, field="zmin/zmax")
+    k0, k1 = scan.bin_window((lo, hi))
+    if k1 - k0 > max_bins:
+        factor = math.ceil((k1 - k0) / max_bins)
+        n_keep = ((cap.n_bins - k0) // factor) * factor
+        cap = cap.crop_time(path_min=cap.t_start + k0 * cap.delta_t,
+                            path_max=cap.t_start + (k0 + n_keep) * cap.delta_t)
+        cap = cap.bin_time(factor)
+        notes["time_binned_by"] = factor
+    notes["z_range_m"] = [lo, hi]
+    return cap, (lo, hi), notes
+
+
+def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = None,
+                        zmax: float | None = None, depth_planes: int | None = None,
+                        dtype: str = "float32", device: str = "cpu",
+                        mask_fraction: float = DEFAULT_MASK_FRACTION,
+                        max_bins: int = DEFAULT_MAX_BINS, **options) -> Result:
+    """Reconstruct a capture with one classical method.
+
+    Parameters
+    ----------
+    capture : Capture
+        Any kind; lct and fk take non-confocal captures through normal moveout.
+    method : {'bp', 'fbp', 'pf', 'rsd', 'lct', 'fk'}
+    zmin, zmax : float, optional
+        Depth range (m); defaults as in the module docstring.
+    depth_planes : int, optional
+        Number of depth planes (method default otherwise).
+    dtype : {'float32', 'float64'}
+    device : str
+        Torch device.
+    mask_fraction : float
+        Mask threshold as a fraction of the albedo peak.
+    max_bins : int
+        Longest time window reconstructed without binning.
+    **options
+        Method options (:class:`baselines.methods.Reconstructor`).
+
+    Returns
+    -------
+    Result
+        ``runtime_s`` is the wall time of building the method and running it, without I/O.
+    """
+    import torch
+
+    from baselines.maps import MAP_POWER, volume_maps
+    from baselines.methods import Reconstructor
+    from baselines.nmo import resample_lateral
+
+    if method not in METHODS:
+        raise CaptureError(f"unknown method {method!r}; expected one of {METHODS}",
+                           field="method")
+    if dtype not in ("float32", "float64"):
+        raise CaptureError(f"dtype must be float32 or float64, got {dtype!r}", field="dtype")
+    cap, z_range, notes = prepare(capture, zmin, zmax, max_bins)
+    tdtype = getattr(torch, dtype)
+    tau = cap.to_tensor(device=device, dtype=tdtype, batch=True)
+    radiometry = cap.metadata.get("radiometry", "diffuse")
+    scan = scan_of(cap)
+    t0 = time.perf_counter()
+    try:
+        with torch.no_grad():
+            rec = Reconstructor(method, scan, z_range, depth_planes=depth_planes,
+                                radiometry=radiometry, **options).to(device)
+            vol = rec(tau)
+            if rec.output_axes is not None and vol.shape[-2:] != tuple(scan.grid_shape):
+                vol = resample_lateral(vol, rec.output_axes, scan.sensor_grid)
+            maps = volume_maps(vol, rec.z, mask_fraction)
+    except ValueError as exc:
+        raise CaptureError(f"{method}: {exc}", file=capture.source) from None
+    runtime = time.perf_counter() - t0
+    notes.update({"method_options": {k: v for k, v in options.items()},
+                  "radiometry": radiometry, "dtype": dtype, "mask_fraction": mask_fraction,
+                  "map_power": MAP_POWER[method], "depth_planes": int(rec.z.numel()),
+                  "kind": capture.kind})
+    log.info("%s: %s reconstruction in %.3f s (%d planes over [%.3g, %.3g] m)",
+             capture.source or "capture", method, runtime, rec.z.numel(), *z_range)
+    return Result(method, maps.depth[0].cpu().numpy().astype(np.float32),
+                  maps.albedo[0].cpu().numpy().astype(np.float32), maps.mask[0].cpu().numpy(),
+                  vol[0].cpu().numpy().astype(np.float32), rec.z.cpu().numpy(), runtime, notes)
+
+
+def write_result(path, result: Result, *, with_volume: bool = True, extra: dict | None = None):
+    """Write a :class:`Result` as a reconstruction file (``nlosnet.io.recon``)."""
+    from nlosnet.io.recon import write_reconstruction
+
+    meta = dict(result.metadata)
+    if extra:
+        meta.update(extra)
+    return write_reconstruction(path, result.depth, result.mask, result.albedo,
+                                method=result.method, runtime_s=result.runtime_s,
+                                volume=result.volume if with_volume else None,
+                                volume_z=result.z if with_volume else None, metadata=meta)
