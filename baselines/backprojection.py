@@ -10,7 +10,11 @@ bin that contains the path. The weight ``w`` selects the variant:
 
 - ``'none'``: plain BP (``w = 1``);
 - ``'diffuse'`` / ``'retroreflective'``: attenuation compensation, ``w = |x-l|^2 |x-s|^2``
-  (undoes the isotropic 1/r^4 fall-off) or ``|x-l| |x-s|`` (1/r^2);
+  (undoes the isotropic 1/r^4 fall-off) or ``|x-l| |x-s|`` (1/r^2). For a confocal scan
+  without wall cosines ``w = (t/2)^4`` (or ``(t/2)^2``) depends on the path alone and is
+  applied to the transient at each bin's centre path before back-projecting (the usual
+  ``t^4`` pre-scaling; it differs from the per-voxel weight by under ``2 delta_t / t`` of
+  relative weight within a bin, and makes filtered BP cost what plain BP costs);
 - ``'adjoint'``: ``w = 1 / (|x-l|^2 |x-s|^2)``, which makes BP exactly the adjoint of the
   forward model (:meth:`baselines.forward.ThreeBounceOperator.A_adjoint`);
 
@@ -83,6 +87,14 @@ class _Plan:
         self.k0, self.k1 = scan.bin_window((float(vox.z.min()), float(vox.z.max())), xy_box)
         self.t0 = scan.t_start + self.k0 * scan.delta_t
         self.n_win = self.k1 - self.k0
+        # confocal attenuation compensation without cosines: a weight per bin (docstring)
+        self.bin_weight = None
+        if scan.kind == "confocal" and weighting in ("diffuse", "retroreflective") \
+                and self.c == 0:
+            centres = self.t0 + (torch.arange(self.n_win, dtype=torch.float64) + 0.5) \
+                * scan.delta_t
+            self.bin_weight = (centres.clamp_min(0) / 2) ** (2 * self.a)
+            self.a = 0.0
         self.vox = vox
         axes = scan.axes
         lat = None
@@ -130,6 +142,8 @@ def _window(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
     """``(B, P, T' + 1)`` traces in the plan's bin window with a trailing zero bin."""
     b = tau.shape[0]
     win = tau[:, plan.k0:plan.k1].reshape(b, plan.n_win, -1).transpose(1, 2)
+    if plan.bin_weight is not None:
+        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.dtype)
     return torch.nn.functional.pad(win, (0, 1))
 
 
@@ -174,7 +188,7 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
         vals = data[:, idx_data].gather(2, k.unsqueeze(0).expand(b, -1, -1))
         if wgt is not None:
             vals = vals * wgt.to(dtype)
-        out = out + vals.sum(1)
+        out.add_(vals.sum(1))
     return out.reshape(b, *plan.shape)
 
 
@@ -202,7 +216,7 @@ def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
         if plan.a != 0 or plan.c != 0:
             wgt = (rl * r_s) ** plan.a * (rl * r_s / z_v ** 2) ** plan.c
             vals = vals * wgt.to(tau.dtype)
-        out = out + vals.sum(1)
+        out.add_(vals.sum(1))
     return out.reshape(b, *plan.shape)
 
 

@@ -2,10 +2,13 @@
 
 - Volume filters on ``(B, Z, Y, X)``: the second derivative along depth, the 3-D Laplacian
   (Velten et al., Nature Communications 3:745, 2012) and the Laplacian of Gaussian. They
-  return the *negative* Laplacian, so that surfaces come out as positive peaks, with zero
-  padding at the borders; all are linear and differentiable.
+  return the *negative* Laplacian, so that surfaces come out as positive peaks, with
+  replicate padding at the borders (a volume that is constant near a border has no edge
+  response there); all are linear and differentiable.
 - The complex Morlet wavelet in time (Liu et al., Nature 572:620, 2019), which turns a
   transient into the phasor field at one central wavelength.
+- The detector's timing jitter: a Gaussian in path length (``conventions.md``: 60 ps FWHM,
+  1.8 cm), integrated over each bin.
 """
 
 from __future__ import annotations
@@ -133,3 +136,29 @@ def morlet_filter(tau: torch.Tensor, delta_t: float, wavelength: float, cycles: 
     shape[dim] = n_fft
     out = torch.fft.ifft(spec * w.view(shape), dim=dim)
     return out.narrow(dim, 0, n)
+
+
+JITTER_FWHM_M = 0.018  # 60 ps FWHM of path (conventions.md, SPAD measurement model)
+
+
+def temporal_jitter(tau: torch.Tensor, delta_t: float, fwhm: float = JITTER_FWHM_M,
+                    dim: int = 1) -> torch.Tensor:
+    """Blur a transient along time ``dim`` by a Gaussian of ``fwhm`` (m of path).
+
+    The kernel is the Gaussian integrated over each bin (so it sums to 1 and counts are
+    conserved away from the window's ends); zero padding, no wrap-around. ``fwhm = 0``
+    returns the input.
+    """
+    if not fwhm >= 0:
+        raise ValueError(f"fwhm: expected a length >= 0 (m), got {fwhm}")
+    if fwhm == 0:
+        return tau
+    sigma = fwhm / (2 * math.sqrt(2 * math.log(2))) / delta_t  # in bins
+    r = max(1, math.ceil(4 * sigma))
+    edges = (torch.arange(-r, r + 2, dtype=torch.float64) - 0.5) / (sigma * math.sqrt(2))
+    k = 0.5 * torch.diff(torch.erf(edges))
+    k = (k / k.sum()).to(device=tau.device, dtype=tau.dtype)
+    x = tau.movedim(dim, -1)
+    shape = x.shape
+    y = F.conv1d(x.reshape(-1, 1, shape[-1]), k.view(1, 1, -1), padding=r)
+    return y.reshape(shape).movedim(-1, dim)

@@ -76,24 +76,10 @@ class FK(nn.Module):
         l0 = float(l_c[0])
         dz = dt / 2
         z0 = l0 / 2
-        ky = torch.fft.fftfreq(ly, d=axes.dy, dtype=torch.float64)
-        kx = torch.fft.fftfreq(lx, d=axes.dx, dtype=torch.float64)
+        self._geom = dict(dy=axes.dy, dx=axes.dx, dz=dz, dt=dt, l0=l0, z0=z0)
         kz_all = torch.fft.fftfreq(lt, d=dz, dtype=torch.float64)
         self.n_kz = int((kz_all > 0).sum())
-        kz = kz_all[1:1 + self.n_kz]
-        kk = torch.sqrt(ky[:, None, None] ** 2 + kx[None, :, None] ** 2 + kz[None, None] ** 2)
-        f = kk / 2
-        q = f * (lt * dt)  # fractional index into rfftfreq(lt, dt)
-        n_f = lt // 2 + 1
-        valid = q <= n_f - 1
-        q0 = torch.floor(q).clamp(max=n_f - 2).long()
-        wq = (q - q0).clamp(0, 1)
-        jac = kz[None, None] / kk
-        phase = torch.exp(-2j * math.pi * f * l0) * torch.exp(2j * math.pi * kz * z0)
-        coef = torch.where(valid, jac, torch.zeros_like(jac)) * phase
-        self.register_buffer("q0", q0, persistent=False)
-        self.register_buffer("c0", coef * (1 - wq), persistent=False)
-        self.register_buffer("c1", coef * wq, persistent=False)
+        self._tables: dict = {}  # (dtype, device) -> (q0, c0, c1), built on first use
         z_nat = z0 + torch.arange(n, dtype=torch.float64) * dz
         self.register_buffer("z_native", z_nat, persistent=False)
         if z is None:
@@ -108,6 +94,32 @@ class FK(nn.Module):
             self.register_buffer("z", z, persistent=False)
             self.register_buffer("interp", interp_matrix(z_nat, z), persistent=False)
 
+    def _stolt(self, rdt: torch.dtype, device):
+        """Stolt-interpolation tables in the input's precision: the lower source index
+        ``q0 (ly, lx, Kz)`` and the two complex weights (Jacobian, phase, linear
+        interpolation), for the positive ``kz`` only."""
+        key = (rdt, str(device))
+        if key not in self._tables:
+            g = self._geom
+            ly, lx, lt = self.pad
+            ky = torch.fft.fftfreq(ly, d=g["dy"], dtype=rdt, device=device)
+            kx = torch.fft.fftfreq(lx, d=g["dx"], dtype=rdt, device=device)
+            kz = torch.fft.fftfreq(lt, d=g["dz"], dtype=rdt, device=device)[1:1 + self.n_kz]
+            kk = torch.sqrt(ky[:, None, None] ** 2 + kx[None, :, None] ** 2
+                            + kz[None, None] ** 2)
+            f = kk / 2
+            q = f * (lt * g["dt"])  # fractional index into rfftfreq(lt, dt)
+            n_f = lt // 2 + 1
+            valid = q <= n_f - 1
+            q0 = torch.floor(q).clamp(max=n_f - 2)
+            wq = (q - q0).clamp(0, 1)
+            amp = torch.where(valid, kz[None, None] / kk, torch.zeros((), dtype=rdt,
+                                                                     device=device))
+            angle = (2 * math.pi) * (kz[None, None] * g["z0"] - f * g["l0"])
+            ph = torch.polar(amp, angle)
+            self._tables[key] = (q0.long(), ph * (1 - wq), ph * wq)
+        return self._tables[key]
+
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
         rdt = torch.float64 if tau.dtype == torch.float64 else torch.float32
@@ -119,11 +131,11 @@ class FK(nn.Module):
         psi = psi.permute(0, 2, 3, 1)  # (B, H, W, n): time last for rfft
         spec = torch.fft.rfftn(psi, s=self.pad, dim=(1, 2, 3))  # (B, ly, lx, n_f)
         b = spec.shape[0]
-        idx = self.q0.to(dev)
+        idx, c0, c1 = self._stolt(rdt, dev)
         shape = (b, *idx.shape)
         g0 = spec.gather(3, idx[None].expand(shape))
         g1 = spec.gather(3, (idx + 1)[None].expand(shape))
-        mig = g0 * self.c0.to(device=dev, dtype=cdt) + g1 * self.c1.to(device=dev, dtype=cdt)
+        mig = g0 * c0 + g1 * c1
         full = torch.zeros(b, *self.pad, dtype=cdt, device=dev)
         full[..., 1:1 + self.n_kz] = mig
         phi = torch.fft.ifftn(full, dim=(1, 2, 3))

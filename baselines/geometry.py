@@ -7,9 +7,28 @@ along y and columns along x. Bin ``k`` covers ``[t_start + k dt, t_start + (k + 
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 from dataclasses import dataclass
 
 import torch
+
+_TIME_CROP = contextvars.ContextVar("baselines_time_crop", default=True)
+
+
+@contextlib.contextmanager
+def time_crop(enabled: bool):
+    """Switch the path-window crop of every method built inside the block on or off.
+
+    Methods crop time to the bins their voxels can reach (:meth:`Scan.bin_window`); inside
+    ``with time_crop(False):`` they are built on the whole window instead. Results are the
+    same (the crop is exact); this exists to measure what the crop saves (``bench/``).
+    """
+    token = _TIME_CROP.set(bool(enabled))
+    try:
+        yield
+    finally:
+        _TIME_CROP.reset(token)
 
 
 def pixel_centres(side: float, n: int, centre: float = 0.0, *, dtype=torch.float64,
@@ -247,6 +266,14 @@ class Scan:
                              f"{self.kind} scan, got {tuple(tau.shape)}")
         return tau
 
+    def crop(self, k0: int, k1: int) -> Scan:
+        """The same scan restricted to bins ``[k0, k1)`` (``t_start`` moves with ``k0``)."""
+        k0, k1 = max(0, int(k0)), min(self.n_bins, int(k1))
+        if not k1 > k0:
+            raise ValueError(f"crop: empty bin range [{k0}, {k1}) of {self.n_bins} bins")
+        return Scan(self.kind, self.sensor_grid, self.delta_t,
+                    self.t_start + k0 * self.delta_t, k1 - k0, self.laser_grid)
+
     # --------------------------------------------------------------- path windows
     def path_window(self, z_range: tuple[float, float],
                     xy_box: tuple[float, float, float, float] | None = None
@@ -291,7 +318,10 @@ class Scan:
     def bin_window(self, z_range: tuple[float, float],
                    xy_box: tuple[float, float, float, float] | None = None
                    ) -> tuple[int, int]:
-        """``[k0, k1)``: the bins a box of voxels can reach, clipped to ``[0, T)``."""
+        """``[k0, k1)``: the bins a box of voxels can reach, clipped to ``[0, T)``
+        (``[0, T)`` inside :func:`time_crop` ``(False)``)."""
+        if not _TIME_CROP.get():
+            return 0, self.n_bins
         lo, hi = self.path_window(z_range, xy_box)
         k0 = int(max(0, (lo - self.t_start) // self.delta_t))
         k1 = int(min(self.n_bins, -(-(hi - self.t_start) // self.delta_t)))

@@ -117,8 +117,11 @@ class LCT(nn.Module):
         Fall-off ``1/r^4`` or ``1/r^2``.
     method : {'wiener', 'bp'}
         Deconvolution, or the back-projection variant (correlation with the kernel).
-    oversample : float
-        ``v`` cells per time bin of the window (1 keeps the FFT size of the data).
+    oversample : float, optional
+        ``v`` cells per time bin of the window. Default: enough cells that at the middle
+        of ``z_range`` a ``v`` cell spans at most the native depth step ``delta_t / 2``
+        (``v = d^2`` is uniform, so a fixed count resolves near depths more coarsely), and
+        never fewer than the window's bins.
 
     Notes
     -----
@@ -128,7 +131,8 @@ class LCT(nn.Module):
     """
 
     def __init__(self, scan: Scan, z_range=None, *, z=None, snr: float = 10.0,
-                 radiometry: str = "diffuse", method: str = "wiener", oversample: float = 1.0):
+                 radiometry: str = "diffuse", method: str = "wiener",
+                 oversample: float | None = None):
         super().__init__()
         axes = confocal_axes(scan, "lct")
         if radiometry not in RADIOMETRY:
@@ -148,7 +152,14 @@ class LCT(nn.Module):
         edges = edges.clamp_min(0)
         d_edges = edges / 2
         v_lo, v_hi = float(d_edges[0]) ** 2, float(d_edges[-1]) ** 2
-        m = max(2, int(math.ceil(n * float(oversample))))
+        if oversample is None:
+            z_mid = (z_lo + z_hi) / 2
+            m = max(n, int(math.ceil((v_hi - v_lo) / (z_mid * dt))))
+        else:
+            if not oversample > 0:
+                raise ValueError(f"oversample: expected > 0, got {oversample}")
+            m = int(math.ceil(n * float(oversample)))
+        m = max(2, m)
         dv = (v_hi - v_lo) / m
         v_edges = v_lo + torch.arange(m + 1, dtype=torch.float64) * dv
         v_c = v_lo + (torch.arange(m, dtype=torch.float64) + 0.5) * dv
@@ -179,28 +190,43 @@ class LCT(nn.Module):
         r2 = (oy[:, None] * axes.dy) ** 2 + (ox[None, :] * axes.dx) ** 2
         mv = torch.floor(r2 / dv + 0.5).long()
         keep = mv < m
-        psf = torch.zeros(lv, ly, lx, dtype=torch.float64)
         iy = (oy.long()[:, None].expand_as(mv)) % ly
         ix = (ox.long()[None, :].expand_as(mv)) % lx
-        psf.index_put_((mv[keep], iy[keep], ix[keep]), torch.ones(int(keep.sum()),
-                                                                 dtype=torch.float64),
-                       accumulate=True)
-        psf = psf / psf.norm()
-        kf = torch.fft.rfftn(psf)
-        self.register_buffer("kernel_f", kf, persistent=False)
-        if method == "wiener":
-            filt = kf.conj() / (kf.abs() ** 2 + 1.0 / self.snr)
-        else:
-            filt = kf.conj()
-        self.register_buffer("filter_f", filt, persistent=False)
+        self._cone = (mv[keep], iy[keep], ix[keep])  # kernel support on the padded grid
+        self._spectra: dict = {}  # (kind, dtype, device) -> spectrum, built on first use
+
+    def _spectrum(self, kind: str, rdt: torch.dtype, device) -> torch.Tensor:
+        """The kernel's (``'kernel'``, ``'adjoint'``) or the filter's (``'filter'``) spectrum
+        in the input's precision: complex64 for float32 input, complex128 for float64."""
+        key = (kind, rdt, str(device))
+        if key not in self._spectra:
+            mv, iy, ix = (t.to(device) for t in self._cone)
+            psf = torch.zeros(self.pad, dtype=rdt, device=device)
+            psf.index_put_((mv, iy, ix), torch.ones(mv.numel(), dtype=rdt, device=device),
+                           accumulate=True)
+            psf = psf / psf.norm()
+            kf = torch.fft.rfftn(psf)
+            del psf
+            if kind == "kernel":
+                spec = kf
+            elif kind == "adjoint" or self.method == "bp":
+                spec = kf.conj()
+            else:  # Wiener: conj(K) / (|K|^2 + 1 / snr)
+                spec = kf.conj() / (kf.real ** 2 + kf.imag ** 2 + 1.0 / self.snr)
+            self._spectra[key] = spec
+        return self._spectra[key]
+
+    @property
+    def kernel_f(self) -> torch.Tensor:
+        """Spectrum of the light-cone kernel (float64 precision, CPU)."""
+        return self._spectrum("kernel", torch.float64, "cpu")
 
     # ------------------------------------------------------------------ helpers
-    def _fft_apply(self, x: torch.Tensor, spec: torch.Tensor) -> torch.Tensor:
-        """``(B, M, H, W)`` -> same, multiplied by ``spec`` on the padded grid."""
-        cdt = torch.complex128 if x.dtype == torch.float64 else torch.complex64
+    def _fft_apply(self, x: torch.Tensor, kind: str) -> torch.Tensor:
+        """``(B, M, H, W)`` -> same, multiplied by a spectrum on the padded grid."""
+        spec = self._spectrum(kind, x.dtype, x.device)
         f = torch.fft.rfftn(x, s=self.pad, dim=(1, 2, 3))
-        out = torch.fft.irfftn(f * spec.to(device=x.device, dtype=cdt)[None], s=self.pad,
-                               dim=(1, 2, 3))
+        out = torch.fft.irfftn(f * spec[None], s=self.pad, dim=(1, 2, 3))
         h, w = self.hw
         return out[:, :self.m, :h, :w]
 
@@ -214,19 +240,19 @@ class LCT(nn.Module):
     def A(self, volume: torch.Tensor) -> torch.Tensor:
         """Light-cone model: ``(B, Z, H, W)`` on :attr:`z` -> ``(B, n, H, W)`` window."""
         g = self._mat(self.unresample_t, volume)
-        g = self._fft_apply(g, self.kernel_f)
+        g = self._fft_apply(g, "kernel")
         return self._mat(self.resample_t, g)
 
     def A_adjoint(self, tau_window: torch.Tensor) -> torch.Tensor:
         """Exact adjoint of :meth:`A`: ``(B, n, H, W)`` window -> ``(B, Z, H, W)``."""
         g = self._mat(self.resample, tau_window)
-        g = self._fft_apply(g, self.kernel_f.conj())
+        g = self._fft_apply(g, "adjoint")
         return self._mat(self.unresample, g)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
         g = self._mat(self.resample, self._window(tau))
-        g = self._fft_apply(g, self.filter_f)
+        g = self._fft_apply(g, "filter")
         return self._mat(self.unresample, g)
 
 

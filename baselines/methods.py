@@ -28,9 +28,9 @@ from baselines.phasor import RSD, PhasorBackProjection
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
 
 _OPTIONS = {
-    "bp": {"weighting", "wall_cosines"},
-    "fbp": {"filter", "sigma", "wall_cosines"},
-    "pf": {"wavelength", "cycles", "weighting"},
+    "bp": {"weighting", "wall_cosines", "skip_empty"},
+    "fbp": {"filter", "sigma", "wall_cosines", "skip_empty"},
+    "pf": {"wavelength", "cycles", "weighting", "skip_empty"},
     "rsd": {"wavelength", "cycles", "pad"},
     "lct": {"snr", "lct_method", "oversample"},
     "fk": {"amplitude"},
@@ -90,7 +90,8 @@ class Reconstructor(nn.Module):
     **options
         Method options: bp ``weighting``, ``wall_cosines``; fbp ``filter`` (one of
         ``'laplacian_z', 'laplacian', 'log'``), ``sigma``, ``wall_cosines``; pf
-        ``wavelength``, ``cycles``, ``weighting``; rsd ``wavelength``, ``cycles``, ``pad``;
+        ``wavelength``, ``cycles``, ``weighting``; bp, fbp and pf ``skip_empty`` (skip scan
+        points without counts, default True; exact); rsd ``wavelength``, ``cycles``, ``pad``;
         lct ``snr``, ``lct_method`` (``'wiener'`` or ``'bp'``), ``oversample``; fk
         ``amplitude``.
     """
@@ -126,18 +127,21 @@ class Reconstructor(nn.Module):
             if method == "bp":
                 self.core = BackProjection(scan, self.voxels,
                                            weighting=options.get("weighting", "none"),
-                                           wall_cosines=options.get("wall_cosines", False))
+                                           wall_cosines=options.get("wall_cosines", False),
+                                           skip_empty=options.get("skip_empty", True))
             elif method == "fbp":
                 flt = options.get("filter", "laplacian")
                 if flt not in VOLUME_FILTERS:
                     raise ValueError(f"filter: expected one of {VOLUME_FILTERS}, got {flt!r}")
                 self.core = BackProjection(scan, self.voxels, weighting=radiometry,
-                                           wall_cosines=options.get("wall_cosines", False))
+                                           wall_cosines=options.get("wall_cosines", False),
+                                           skip_empty=options.get("skip_empty", True))
             else:
                 self.core = PhasorBackProjection(
                     scan, self.voxels, wavelength=options.get("wavelength"),
                     cycles=options.get("cycles", 4.0),
-                    weighting=options.get("weighting", "none"))
+                    weighting=options.get("weighting", "none"),
+                    skip_empty=options.get("skip_empty", True))
             self.register_buffer("z", z, persistent=False)
             return
         if self.xy_upsample != 1:
@@ -146,9 +150,12 @@ class Reconstructor(nn.Module):
         needs_nmo = (scan.kind != "confocal" and method in ("lct", "fk")) or \
             scan.kind == "exhaustive"
         if needs_nmo:
-            # geometry of the virtual confocal scan (data-independent)
-            probe = torch.zeros(1, *scan.transient_shape, dtype=torch.float64)
-            _, conf = to_confocal(probe, scan)
+            # crop time to the paths the volume can produce before the moveout (which
+            # accumulates along time), then the geometry of the virtual confocal scan
+            self.nmo_bins = scan.bin_window(zr)
+            self.nmo_scan = scan.crop(*self.nmo_bins)
+            probe = torch.zeros(1, *self.nmo_scan.transient_shape, dtype=torch.float64)
+            _, conf = to_confocal(probe, self.nmo_scan)
             self.nmo = True
         z = None if depth_planes is None else plane_centres(zr, depth_planes)
         if method == "rsd":
@@ -159,7 +166,7 @@ class Reconstructor(nn.Module):
         elif method == "lct":
             self.core = LCT(conf, zr, z=z, snr=options.get("snr", 10.0), radiometry=radiometry,
                             method=options.get("lct_method", "wiener"),
-                            oversample=options.get("oversample", 1.0))
+                            oversample=options.get("oversample"))
         else:
             self.core = FK(conf, zr, z=z, amplitude=options.get("amplitude", "sqrt"))
         self.conf_scan = conf
@@ -183,7 +190,8 @@ class Reconstructor(nn.Module):
             return filter_volume(vol, self.options.get("filter", "laplacian"),
                                  self.options.get("sigma", 1.0))
         if self.nmo:
-            conf_tau, conf = to_confocal(tau, self.scan)
+            k0, k1 = self.nmo_bins
+            conf_tau, conf = to_confocal(tau[:, k0:k1], self.nmo_scan)
             vol = self.core(conf_tau)
             return resample_lateral(vol, conf.axes, self.scan.sensor_grid)
         return self.core(tau)

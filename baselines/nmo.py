@@ -26,30 +26,47 @@ def _pairs(scan: Scan) -> tuple[torch.Tensor, torch.Tensor]:
     return ls.repeat_interleave(s.shape[0], 0), s.repeat(ls.shape[0], 1)
 
 
+def confocal_start(t_start: float, delta_t: float, max_separation: float) -> tuple[int, float]:
+    """Bins ``k`` to prepend and the confocal window's start ``t_start - k delta_t``, so that
+    the moveout of the window's first bin, ``sqrt(t_start^2 - D^2)``, still falls inside."""
+    low = (max(t_start, 0.0) ** 2 - max_separation ** 2) ** 0.5 if t_start > max_separation \
+        else 0.0
+    k = max(0, int(-(-(t_start - low) // delta_t)))
+    k = min(k, int(max(t_start, 0.0) // delta_t))  # never before path 0
+    return k, t_start - k * delta_t
+
+
 def moveout(traces: torch.Tensor, separation: torch.Tensor, delta_t: float,
-            t_start: float = 0.0) -> torch.Tensor:
+            t_start: float = 0.0, *, out_start: float | None = None,
+            n_out: int | None = None) -> torch.Tensor:
     """Move ``(B, T, P)`` traces of pairs ``|l - s| = separation (P,)`` to confocal time.
 
     Bin edges ``e`` map to ``sqrt(max(e^2 - D^2, 0))``; each source bin's counts are spread
-    uniformly over its mapped interval (linear in ``traces``; differentiable).
+    uniformly over its mapped interval (linear in ``traces``; differentiable). The output
+    has ``n_out`` bins (default ``T``) of the same width from ``out_start`` (default
+    ``t_start``); counts mapped before ``out_start`` are dropped.
     """
     b, t, p = traces.shape
+    out_start = t_start if out_start is None else float(out_start)
+    n_out = t if n_out is None else int(n_out)
     edges = t_start + torch.arange(t + 1, dtype=torch.float64, device=traces.device) * delta_t
     d2 = separation.to(device=traces.device, dtype=torch.float64) ** 2
     src = torch.sqrt((edges[None, :] ** 2 - d2[:, None]).clamp_min(0))  # (P, T + 1) mapped
-    src = torch.maximum(src, torch.full_like(src, t_start))
+    src = torch.maximum(src, torch.full_like(src, min(out_start, t_start)))
     # cumulative counts at the mapped edges, then read at the target edges
     c = torch.cumsum(traces.to(torch.float64 if traces.dtype == torch.float64
                                else torch.float32), dim=1)
     c = torch.cat([torch.zeros_like(c[:, :1]), c], 1)  # (B, T + 1, P)
-    tgt = edges[None, :].expand(p, -1).contiguous()
+    out_edges = out_start + torch.arange(n_out + 1, dtype=torch.float64,
+                                         device=traces.device) * delta_t
+    tgt = out_edges[None, :].expand(p, -1).contiguous()
     j = torch.searchsorted(src.contiguous(), tgt, right=True).clamp(1, t)  # (P, T + 1)
     x0 = src.gather(1, j - 1)
     x1 = src.gather(1, j)
     w = ((tgt - x0) / (x1 - x0).clamp_min(1e-300)).clamp(0, 1)
     w = torch.where(tgt >= src[:, -1:], torch.ones_like(w), w)
     w = torch.where(tgt <= src[:, :1], torch.zeros_like(w), w)
-    jt, wt = j.T, w.T.to(c.dtype)  # (T + 1, P)
+    jt, wt = j.T, w.T.to(c.dtype)  # (n_out + 1, P)
     c0 = c.gather(1, (jt - 1)[None].expand(b, -1, -1))
     c1 = c.gather(1, jt[None].expand(b, -1, -1))
     cum = c0 + wt[None] * (c1 - c0)
@@ -69,7 +86,9 @@ def to_confocal(tau: torch.Tensor, scan: Scan) -> tuple[torch.Tensor, Scan]:
     Returns
     -------
     (torch.Tensor, Scan)
-        ``(B, T, H', W')`` confocal transient on the midpoint grid, and its scan.
+        ``(B, T', H', W')`` confocal transient on the midpoint grid, and its scan. Its time
+        axis starts up to a few bins earlier than the capture's (``T' >= T``), so that
+        the moveout of the first bins stays inside (:func:`confocal_start`).
     """
     tau = scan.check(tau)
     if scan.kind == "confocal":
@@ -82,7 +101,9 @@ def to_confocal(tau: torch.Tensor, scan: Scan) -> tuple[torch.Tensor, Scan]:
     sep = (lp - sp).norm(dim=-1)
     b, t = tau.shape[:2]
     traces = tau.reshape(b, t, -1)
-    moved = moveout(traces, sep, scan.delta_t, scan.t_start)
+    k_pre, t0 = confocal_start(scan.t_start, scan.delta_t, float(sep.max()))
+    t = t + k_pre
+    moved = moveout(traces, sep, scan.delta_t, scan.t_start, out_start=t0, n_out=t)
     hx, hy = axes.dx / 2, axes.dy / 2
     x0, y0 = float(mid[:, 0].min()), float(mid[:, 1].min())
     ix = torch.round((mid[:, 0] - x0) / hx).long()
@@ -98,7 +119,7 @@ def to_confocal(tau: torch.Tensor, scan: Scan) -> tuple[torch.Tensor, Scan]:
     xs = x0 + torch.arange(nw, dtype=torch.float64) * hx
     gy, gx = torch.meshgrid(ys, xs, indexing="ij")
     grid = torch.stack([gx, gy, torch.zeros_like(gx)], -1)
-    conf = Scan("confocal", grid, scan.delta_t, scan.t_start, scan.n_bins)
+    conf = Scan("confocal", grid, scan.delta_t, t0, t)
     return out.reshape(b, t, nh, nw), conf
 
 

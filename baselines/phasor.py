@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from baselines.backprojection import BackProjection
-from baselines.filters import morlet_band, morlet_filter, morlet_spectrum
+from baselines.filters import morlet_band, morlet_filter, morlet_sigma, morlet_spectrum
 from baselines.geometry import Scan, VoxelGrid
 
 
@@ -74,15 +74,25 @@ class PhasorBackProjection(nn.Module):
         self.scan = scan
         self.wavelength = default_wavelength(scan) if wavelength is None else float(wavelength)
         self.cycles = float(cycles)
-        self.bp = BackProjection(scan, voxels, **bp_kwargs)
+        # crop time before the wavelet's FFT: the voxels' path window plus the wavelet's
+        # +-3 sigma support on either side
+        v = voxels.to(dtype=torch.float64)
+        k0, k1 = scan.bin_window((float(v.z.min()), float(v.z.max())),
+                                 (float(v.x.min()), float(v.x.max()), float(v.y.min()),
+                                  float(v.y.max())))
+        margin = math.ceil(3 * morlet_sigma(self.wavelength, self.cycles) / scan.delta_t)
+        self.k0, self.k1 = max(0, k0 - margin), min(scan.n_bins, k1 + margin)
+        self.bp = BackProjection(scan.crop(self.k0, self.k1), voxels, **bp_kwargs)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
         b = tau.shape[0]
+        tau = tau[:, self.k0:self.k1]
         ph = morlet_filter(tau, self.scan.delta_t, self.wavelength, self.cycles, dim=1)
         both = torch.cat([ph.real, ph.imag], 0).to(tau.dtype)
         v = self.bp(both)
-        return torch.sqrt(v[:b] ** 2 + v[b:] ** 2)
+        # tiny floor: the magnitude's gradient is 0, not NaN, where a voxel gets no signal
+        return torch.sqrt(v[:b] ** 2 + v[b:] ** 2 + torch.finfo(v.dtype).tiny)
 
 
 # ---------------------------------------------------------------------------- RSD
@@ -162,7 +172,6 @@ class RSD(nn.Module):
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
-        b = tau.shape[0]
         h, w = self.scan.grid_shape
         ny, nx = self.pad * h, self.pad * w
         cdt = torch.complex128 if tau.dtype == torch.float64 else torch.complex64
@@ -197,7 +206,9 @@ class RSD(nn.Module):
                 for j in range(z.numel()):
                     acc.append(cur.sum(1))
                     if j + 1 < z.numel():
-                        cur = cur * step
+                        # in place: a fresh (B, F, ny, nx) buffer per plane costs more in
+                        # page faults than the product itself
+                        cur = cur.mul_(step) if not cur.requires_grad else cur * step
                 field = torch.fft.ifft2(torch.stack(acc, 1))[..., :h, :w]
                 outs.append(field.abs())
             else:

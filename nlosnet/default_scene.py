@@ -23,7 +23,8 @@ from nlosnet.grids import pixel_centres, wall_grid
 
 @dataclass(frozen=True)
 class CaptureConfig:
-    """Geometry of a capture: wall side (m), scan points per side, bins, bin width (m)."""
+    """Geometry of a capture: wall side (m), scan points per side, bins, bin width (m);
+    ``laser_spot`` is the wall position (x, y) of a single-laser capture's laser."""
 
     kind: str = "confocal"
     wall_size: float = 1.0
@@ -33,14 +34,20 @@ class CaptureConfig:
     t_start: float = 0.0
     z_min: float = 0.3
     z_max: float = 1.2
+    laser_spot: tuple[float, float] = (0.0, 0.0)
 
     def template(self, transient=None) -> Capture:
         """A :class:`Capture` with this geometry (zero transient unless one is given)."""
         if transient is None:
             transient = np.zeros((self.n_bins, self.n_points, self.n_points), np.float32)
         half = self.wall_size / 2
+        if self.kind not in ("confocal", "single_laser"):
+            raise ValueError(f"kind: expected 'confocal' or 'single_laser', got {self.kind!r}")
+        laser = None
+        if self.kind == "single_laser":
+            laser = np.array([[[self.laser_spot[0], self.laser_spot[1], 0.0]]])
         return Capture(
-            transient=transient, kind=self.kind,
+            transient=transient, kind=self.kind, laser_grid_xyz=laser,
             sensor_grid_xyz=wall_grid(self.wall_size, self.n_points),
             delta_t=self.delta_t, t_start=self.t_start,
             volume_bounds=np.array([[-half, -half, self.z_min], [half, half, self.z_max]]),
@@ -127,7 +134,9 @@ def render_scene(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG,
     tmpl = config.template()
     op = ThreeBounceOperator(
         config.kind, torch.as_tensor(tmpl.sensor_grid_xyz), vox, config.n_bins,
-        config.delta_t, config.t_start, wall_cosines=True, voxel_normals=normals)
+        config.delta_t, config.t_start, wall_cosines=True, voxel_normals=normals,
+        laser_grid=None if tmpl.laser_grid_xyz is None else torch.as_tensor(
+            tmpl.laser_grid_xyz))
     tdtype = getattr(torch, dtype)
     with torch.no_grad():
         y = op.A(torch.as_tensor(rho, dtype=tdtype)[None])[0].double().numpy()

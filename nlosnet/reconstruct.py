@@ -11,7 +11,11 @@ maps on the capture's own sensor grid:
 - long windows are binned in time so that at most ``max_bins`` bins remain (the Stanford
   captures' 4 ps bins become 12 ps);
 - radiometry from ``metadata['radiometry']`` (``'retroreflective'`` for the Stanford
-  captures, ``'diffuse'`` otherwise).
+  captures, ``'diffuse'`` otherwise);
+- the signal's support in time is estimated from the counts summed over scan points
+  (:func:`signal_support`): without known hidden-volume bounds the depth range ends where
+  the latest return can come from, and a constant per-point background (ambient light, dark
+  counts), measured on the bins outside the support, is subtracted.
 """
 
 from __future__ import annotations
@@ -60,14 +64,68 @@ def scan_of(capture: Capture):
                 capture.delta_t, capture.t_start, capture.n_bins, lg)
 
 
+@dataclass
+class Support:
+    """Where a capture's signal lies in time, and its background.
+
+    Attributes
+    ----------
+    k0, k1 : int
+        Bins ``[k0, k1)`` that hold the signal (with a margin).
+    background : numpy.ndarray or None
+        Per-scan-point background per bin (the transient's shape without time), measured on
+        the bins outside ``[k0, k1)``; ``None`` when too few bins lie outside.
+    level : float
+        Background of the counts summed over scan points, per bin.
+    """
+
+    k0: int
+    k1: int
+    background: np.ndarray | None
+    level: float
+
+
+def signal_support(capture: Capture, sigmas: float = 6.0, rel: float = 0.01) -> Support:
+    """Estimate the bins that hold signal from the counts summed over scan points.
+
+    The summed histogram is smoothed over ``w = max(1, T // 128)`` bins; its background
+    level is the 20th percentile, and bins count as signal where the smoothed histogram
+    exceeds it by ``sigmas`` Poisson standard deviations and by ``rel`` of the peak above
+    it. The support runs from the first to the last such bin, widened by ``2 w`` bins on
+    each side. The per-point background is the mean over the *flat* bins, those within
+    3 standard deviations of the level (so signal tails and the decay of gated direct light
+    are left out); ``None`` when fewer than ``max(8, T // 20)`` bins are flat.
+    """
+    tr = np.asarray(capture.transient)
+    t = tr.shape[0]
+    h = tr.reshape(t, -1).sum(1, dtype=np.float64)
+    w = max(1, t // 128)
+    hs = np.convolve(h, np.ones(w) / w, mode="same")
+    level = float(np.percentile(hs, 20))
+    sd = math.sqrt(max(level, 0.0) / w)
+    thresh = level + max(sigmas * sd, rel * (hs.max() - level))
+    above = np.nonzero(hs > thresh)[0]
+    if above.size == 0:
+        return Support(0, t, None, level)
+    k0, k1 = max(0, int(above[0]) - 2 * w), min(t, int(above[-1]) + 1 + 2 * w)
+    flat = np.nonzero(hs <= level + 3 * sd + 1e-9 * max(level, 1.0))[0]
+    flat = flat[(flat < k0) | (flat >= k1)]
+    bg = None
+    if flat.size >= max(8, t // 20):
+        bg = tr[flat].astype(np.float64).mean(0)
+    return Support(k0, k1, bg, level)
+
+
 def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = None,
-            max_bins: int = DEFAULT_MAX_BINS) -> tuple[Capture, tuple[float, float], dict]:
-    """Gate direct light, choose the depth range and bin long windows.
+            max_bins: int = DEFAULT_MAX_BINS, subtract_background: bool = True
+            ) -> tuple[Capture, tuple[float, float], dict, np.ndarray | None]:
+    """Gate direct light, choose the depth range, measure the background, bin long windows.
 
     Returns
     -------
-    (Capture, (zmin, zmax), dict)
-        The capture to reconstruct, the depth range, and what was done (for metadata).
+    (Capture, (zmin, zmax), dict, numpy.ndarray or None)
+        The capture to reconstruct, the depth range, what was done (for metadata), and the
+        per-point background per bin of the returned capture to subtract (``None``: none).
     """
     notes: dict[str, Any] = {}
     cap = capture
@@ -88,10 +146,24 @@ def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = No
         lo, hi = scan.default_z_range(z_near)
     except ValueError as exc:
         raise CaptureError(str(exc), file=capture.source, field="transient") from None
+    support = signal_support(cap)
     if zmax is not None:
         hi = float(zmax)
     elif vb is not None:
         hi = min(hi, float(vb[1][2]))
+    elif support.k1 < cap.n_bins:
+        # nothing returns after the support's end: no voxel farther than it can reach
+        try:
+            reach = scan.crop(0, support.k1).default_z_range(lo)[1]
+        except ValueError:
+            reach = hi
+        if reach < hi:
+            notes["zmax_from_signal_support"] = reach
+            hi = reach
+    background = None
+    if subtract_background and support.background is not None and support.level > 0:
+        background = support.background
+        notes["background_subtracted_per_bin"] = float(background.mean())
     if not (0 < lo < hi):
         raise CaptureError(f"depth range [{lo:.4g}, {hi:.4g}] m is empty; expected "
                            f"0 < zmin < zmax", file=capture.source, field="zmin/zmax")
@@ -103,15 +175,18 @@ def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = No
                             path_max=cap.t_start + (k0 + n_keep) * cap.delta_t)
         cap = cap.bin_time(factor)
         notes["time_binned_by"] = factor
+        if background is not None:
+            background = background * factor
     notes["z_range_m"] = [lo, hi]
-    return cap, (lo, hi), notes
+    return cap, (lo, hi), notes, background
 
 
 def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = None,
                         zmax: float | None = None, depth_planes: int | None = None,
                         dtype: str = "float32", device: str = "cpu",
                         mask_fraction: float = DEFAULT_MASK_FRACTION,
-                        max_bins: int = DEFAULT_MAX_BINS, **options) -> Result:
+                        max_bins: int = DEFAULT_MAX_BINS, subtract_background: bool = True,
+                        **options) -> Result:
     """Reconstruct a capture with one classical method.
 
     Parameters
@@ -130,6 +205,8 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
         Mask threshold as a fraction of the albedo peak.
     max_bins : int
         Longest time window reconstructed without binning.
+    subtract_background : bool
+        Subtract the per-point background measured outside the signal's support.
     **options
         Method options (:class:`baselines.methods.Reconstructor`).
 
@@ -149,9 +226,12 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
                            field="method")
     if dtype not in ("float32", "float64"):
         raise CaptureError(f"dtype must be float32 or float64, got {dtype!r}", field="dtype")
-    cap, z_range, notes = prepare(capture, zmin, zmax, max_bins)
+    cap, z_range, notes, background = prepare(capture, zmin, zmax, max_bins,
+                                              subtract_background)
     tdtype = getattr(torch, dtype)
     tau = cap.to_tensor(device=device, dtype=tdtype, batch=True)
+    if background is not None:
+        tau = tau - torch.as_tensor(background, dtype=tdtype, device=device)[None, None]
     radiometry = cap.metadata.get("radiometry", "diffuse")
     scan = scan_of(cap)
     t0 = time.perf_counter()

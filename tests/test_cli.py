@@ -14,7 +14,7 @@ from nlosnet.io import read_capture, write_capture
 from conftest import REPO, small_capture
 from foreign import write_stanford, write_ytal, write_zaragoza
 
-SUBCOMMANDS = ["info", "convert", "demo"]
+SUBCOMMANDS = ["info", "convert", "demo", "reconstruct"]
 
 
 def run(*args, check=False):
@@ -55,7 +55,28 @@ def files(tmp_path):
     write_ytal(out["ytal"], small_capture("exhaustive"))
     write_zaragoza(out["zaragoza"], cap)
     write_stanford(out["stanford"], _square())
+    out["stanford_scene"] = tmp_path / "stanford_scene.mat"
+    write_stanford(out["stanford_scene"], _stanford_scene())
     return out
+
+
+def _stanford_scene():
+    """A Stanford-like capture: 4 ps bins, a bright direct-light return in the first 600
+    bins (which the reader's gate drops) and a scatterer at z = 0.5 m behind it."""
+    import torch
+
+    from baselines import ThreeBounceOperator, VoxelGrid
+    from nlosnet.capture import Capture
+    from nlosnet.grids import wall_grid
+
+    grid = wall_grid(0.6, 16)
+    vox = VoxelGrid(*(torch.tensor([c], dtype=torch.float64) for c in (0.05, -0.05, 0.5)))
+    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox, 1200, 1.2e-3)
+    y = op.A(torch.ones(1, 1, 1, 1, dtype=torch.float64))[0].numpy()
+    y = y / y.max() * 200
+    y[20:40] += 3000  # direct light
+    return Capture(transient=np.round(y).astype(np.uint16), kind="confocal",
+                   sensor_grid_xyz=grid, delta_t=1.2e-3)
 
 
 @pytest.mark.parametrize("fmt", ["nlosnet", "ytal", "zaragoza", "stanford"])
@@ -136,3 +157,64 @@ def test_demo_renders_and_summarises(tmp_path):
     iy, ix = fg[len(fg) // 2]  # a pixel in front of the nearest object
     first = np.nonzero(cap.transient[:, iy, ix] > 0)[0][0]
     assert abs(first - 2 * gt["depth"][iy, ix] / cap.delta_t) <= 1
+
+
+# ----------------------------------------------------------------------- reconstruct
+def _check_recon(path, png, method, shape):
+    from nlosnet.io.recon import read_reconstruction
+
+    rec = read_reconstruction(path)
+    assert rec["method"] == method and rec["runtime_s"] > 0
+    assert rec["depth"].shape == rec["albedo"].shape == rec["mask"].shape == shape
+    assert rec["mask"].any() and np.isfinite(rec["depth"]).all()
+    assert rec["volume"].shape[1:] == shape
+    assert rec["volume_z"].shape == rec["volume"][:, 0, 0].shape
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return rec
+
+
+@pytest.mark.parametrize("fmt,method", [("nlosnet", "lct"), ("ytal", "fk"),
+                                        ("zaragoza", "rsd"),
+                                        ("stanford_scene", "fbp"), ("stanford_scene", "pf")])
+def test_reconstruct_every_format(files, tmp_path, fmt, method):
+    out, png = tmp_path / "recon.h5", tmp_path / "recon.png"
+    proc = run("reconstruct", files[fmt], "--method", method, "--out", out, "--png", png,
+               check=True)
+    assert f"{method} in" in proc.stdout and str(out) in proc.stdout
+    cap = read_capture(files[fmt])
+    rec = _check_recon(out, png, method, cap.sensor_grid_xyz.shape[:2])
+    assert rec["metadata"]["capture_format"] == fmt.split("_")[0]
+    if fmt == "stanford_scene":  # gated, and the scatterer found at its depth
+        assert rec["metadata"]["gated_below_path_m"] == pytest.approx(0.72)
+        iy, ix = np.unravel_index(np.argmax(rec["albedo"]), rec["albedo"].shape)
+        assert abs(rec["depth"][iy, ix] - 0.5) < 0.02
+
+
+@pytest.mark.parametrize("method", ["bp", "fbp", "pf", "rsd", "lct", "fk"])
+def test_reconstruct_every_method_finds_the_scatterer(tmp_path, method):
+    """small_capture's brightest scatterer (voxel (1, 2, 3): x = 0.16, y = 0.075, z = 0.45)
+    is the reconstruction's brightest pixel, at the right depth (within 2.5 cm)."""
+    from nlosnet.cli import main
+
+    cap = small_capture("confocal", n=12, n_bins=120)
+    src = tmp_path / "cap.h5"
+    write_capture(src, cap)
+    out, png = tmp_path / f"{method}.h5", tmp_path / f"{method}.png"
+    assert main(["-q", "reconstruct", str(src), "--method", method, "--out", str(out),
+                 "--png", str(png), "--dtype", "float64", "--zmin", "0.25"]) == 0
+    rec = _check_recon(out, png, method, (11, 12))
+    iy, ix = np.unravel_index(np.argmax(rec["albedo"]), rec["albedo"].shape)
+    x, y = cap.sensor_grid_xyz[iy, ix, :2]
+    assert abs(x - 0.16) <= 0.07 and abs(y - 0.075) <= 0.07
+    assert abs(rec["depth"][iy, ix] - 0.45) <= 0.025
+    assert rec["metadata"]["dtype"] == "float64"
+
+
+def test_reconstruct_errors_are_one_clear_line(files, tmp_path):
+    out = tmp_path / "r.h5"
+    proc = run("reconstruct", files["nlosnet"], "--method", "bp", "--snr", "3", "--out", out)
+    assert proc.returncode == 2 and "--snr applies to --method lct only" in proc.stderr
+    proc = run("reconstruct", files["nlosnet"], "--method", "lct", "--zmin", "0.9",
+               "--zmax", "0.3", "--out", out)
+    assert proc.returncode == 2 and "zmin" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()

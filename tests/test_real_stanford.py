@@ -83,3 +83,43 @@ def test_exit_sign_reads_upright_left_to_right(tmp_path):
     fig.savefig(tmp_path / "exit_sign.png", dpi=60)
     plt.close(fig)
     assert (tmp_path / "exit_sign.png").stat().st_size > 1000
+
+
+def _figure_dir(tmp_path):
+    """Where the real captures' figures go: ``$NLOSNET_FIGURES`` if set, else a tmp folder."""
+    import os
+    from pathlib import Path
+
+    d = Path(os.environ.get("NLOSNET_FIGURES", tmp_path))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+@pytest.mark.parametrize("name", sorted(FILES))
+@pytest.mark.parametrize("method", ["lct", "fk"])
+def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
+    """With no flags: direct light gated, depth range and background from the capture. The
+    bright part (albedo >= 0.5 of the peak) covers under half the wall, its centroid lies in
+    the middle 60 % of the wall, and its depth lies well inside the depth range."""
+    from nlosnet.figures import reconstruction_figure
+    from nlosnet.reconstruct import reconstruct_capture, write_result
+
+    cap = read_capture(REAL_DATA / name)
+    res = reconstruct_capture(cap, method)
+    bright = res.albedo >= 0.5
+    assert 0 < bright.mean() < 0.5
+    n = bright.shape[0]
+    iy, ix = np.nonzero(bright)
+    w = res.albedo[bright]
+    cy, cx = (iy * w).sum() / w.sum(), (ix * w).sum() / w.sum()
+    assert 0.2 * n <= cy <= 0.8 * n and 0.2 * n <= cx <= 0.8 * n, (cy, cx)
+    z0, z1 = float(res.z[0]), float(res.z[-1])
+    depth = float(np.median(res.depth[bright]))
+    assert z0 + 0.1 * (z1 - z0) < depth < z1 - 0.1 * (z1 - z0), (depth, z0, z1)
+    out = _figure_dir(tmp_path)
+    stem = f"{name.removesuffix('.mat')}_{method}"
+    write_result(out / f"{stem}.h5", res, with_volume=False)
+    png = reconstruction_figure(out / f"{stem}.png", res.volume, res.z, res.depth,
+                                res.albedo, res.mask, cap.sensor_grid_xyz,
+                                title=f"{name}: {method} ({res.runtime_s:.2f} s)")
+    assert (out / f"{stem}.png").stat().st_size > 20_000 and png is not None

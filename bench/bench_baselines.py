@@ -1,0 +1,341 @@
+"""Benchmark the classical reconstructions: time, peak memory, error, skips, and y-tal.
+
+Run::
+
+    .venv/bin/python bench/bench_baselines.py [--repeats 5] [--ytal-python PY] [--quick]
+
+Captures: the built-in default scene (``nlosnet.default_scene``: a T at 0.55 m and a square at
+0.85 m) rendered by the forward model, blurred by the 60 ps detector jitter and Poisson
+sampled at 1e4 photons per scan point (seed 0), at the standard sizes of issue 3:
+
+- confocal 32 x 32 x 256 (1 m wall, 1 cm bins) to 32 planes over the hidden volume
+  z in [0.3, 1.2] m (bp, fbp, pf, rsd; lct and f-k on their native planes), and fbp to
+  64^3 voxels (``xy_upsample=2``, 64 planes);
+- confocal 64 x 64 x 512 (5 mm bins), 64 planes;
+- single-laser 32 x 32 x 256 (laser 0.25 m right of the wall centre), 32 planes.
+
+Each measurement runs in its own process (so peak memory is that method's). Per repeat the
+method is built, run once and run again: ``build`` is the median time to build it (most
+tables and kernels are made on the first run, in the input's precision), ``total`` the
+median of build + first run (what a one-off CLI call costs, and what the bars and the y-tal
+ratios use), ``run`` the median of the second run (a built layer, as in training),
+``first`` the first build + run in the fresh process, ``mem`` the peak resident memory
+above the process's level before building (MB; Linux ``clear_refs``).
+Errors against the ground truth on the sensor grid: depth RMSE on the true mask (mm) and
+albedo PSNR after a least-squares scale (dB). The skip table rebuilds each method with the
+time crop off (``baselines.geometry.time_crop(False)``) and bp with empty scan points not
+skipped. With ``--ytal-python`` (an interpreter with y-tal 0.20 and pyfftw) y-tal runs on
+the same captures and the table gives our speed-up over y-tal's nearest method (its ``pf``
+is RSD, its ``fbp`` Morlet-filtered BP; lct is compared with its f-k).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+YTAL_NEAREST = {"bp": "bp", "fbp": "fbp", "pf": "fbp", "rsd": "pf", "lct": "fk", "fk": "fk"}
+Z_RANGE = (0.3, 1.2)
+CASES = {
+    "conf32": dict(label="confocal 32x32x256", kind="confocal", n=32, bins=256, dt=0.01,
+                   planes=32),
+    "conf64": dict(label="confocal 64x64x512", kind="confocal", n=64, bins=512, dt=0.005,
+                   planes=64),
+    "single32": dict(label="single-laser 32x32x256", kind="single_laser", n=32, bins=256,
+                     dt=0.01, planes=32),
+}
+# (case, method, variant label, options); bars: (case, method, variant) -> seconds (total)
+BARS = {("conf64", "lct", ""): 0.5, ("conf64", "fk", ""): 0.8, ("conf64", "rsd", ""): 1.5,
+        ("conf32", "fbp", "to 64^3"): 1.0}
+
+
+def make_capture(case: dict, seed: int = 0):
+    """Noisy capture and ground truth of the default scene for one case."""
+    import torch
+
+    from baselines.filters import temporal_jitter
+    from nlosnet.default_scene import CaptureConfig, render_scene, scene_ground_truth
+
+    cfg = CaptureConfig(kind=case["kind"], n_points=case["n"], n_bins=case["bins"],
+                        delta_t=case["dt"], laser_spot=(0.25, 0.0))
+    cap = render_scene(config=cfg, photons_per_point=None)
+    tau = temporal_jitter(torch.as_tensor(cap.transient, dtype=torch.float64)[None],
+                          cfg.delta_t)[0]
+    tau = tau * (1e4 / tau.sum(0).mean())
+    g = torch.Generator().manual_seed(seed)
+    noisy = torch.poisson(tau, generator=g).numpy().astype(np.float32)
+    depth, mask, albedo = scene_ground_truth(config=cfg)
+    laser = np.zeros((1, 1, 3)) if cap.laser_grid_xyz is None else cap.laser_grid_xyz
+    return dict(transient=noisy, grid=cap.sensor_grid_xyz, laser=laser, kind=case["kind"],
+                delta_t=cfg.delta_t, t_start=cfg.t_start, depth=depth, mask=mask,
+                albedo=albedo)
+
+
+# ---------------------------------------------------------------------------- child
+def _status_mb(field: str) -> float | None:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith(field + ":"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def _reset_peak() -> float:
+    """Reset the peak resident set size (Linux ``clear_refs`` 5) and return the current one
+    (MB); elsewhere the peak cannot be reset and the current maximum is returned."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return _status_mb("VmRSS") or 0.0
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _peak_mb() -> float:
+    hwm = _status_mb("VmHWM")
+    return hwm if hwm is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def child(spec: dict) -> dict:
+    """One measurement in this (fresh) process."""
+    import torch
+
+    from baselines.geometry import Scan, time_crop
+    from baselines.maps import volume_maps
+    from baselines.methods import Reconstructor
+    from baselines.nmo import resample_lateral
+
+    torch.set_num_threads(spec["threads"])
+    z = dict(np.load(spec["npz"]))
+    tau = torch.as_tensor(z["transient"])[None]
+    if spec.get("empty_half"):
+        tau = tau.clone()
+        tau[..., : tau.shape[-1] // 2] = 0
+    kind = str(z["kind"])
+    scan = Scan(kind, torch.as_tensor(z["grid"]), float(z["delta_t"]), float(z["t_start"]),
+                tau.shape[1], None if kind == "confocal" else torch.as_tensor(z["laser"]))
+    opts = dict(spec.get("options", {}))
+    planes = spec.get("planes") if spec["method"] in ("bp", "fbp", "pf", "rsd") else None
+    base = _reset_peak()
+
+    def build():
+        with time_crop(spec.get("crop", True)):
+            return Reconstructor(spec["method"], scan, Z_RANGE, depth_planes=planes, **opts)
+
+    builds, runs, layer, first = [], [], [], None
+    vol = rec = None
+    with torch.no_grad():
+        for i in range(spec["repeats"]):  # build, first run, a second run of the built layer
+            rec = vol = None
+            t0 = time.perf_counter()
+            rec = build()
+            t1 = time.perf_counter()
+            vol = rec(tau)
+            t2 = time.perf_counter()
+            vol = rec(tau)
+            t3 = time.perf_counter()
+            builds.append(t1 - t0)
+            runs.append(t2 - t1)
+            layer.append(t3 - t2)
+            if i == 0:
+                first = t2 - t0
+    peak = _peak_mb() - base
+    if rec.output_axes is not None and vol.shape[-2:] != scan.grid_shape:
+        vol = resample_lateral(vol, rec.output_axes, scan.sensor_grid)
+    maps = volume_maps(vol, rec.z, 0.25)
+    d = maps.depth[0].double().numpy()
+    a = maps.albedo[0].double().numpy()
+    gt_m = z["mask"].astype(bool)
+    rmse = float(np.sqrt(np.mean((d[gt_m] - z["depth"][gt_m]) ** 2))) * 1000
+    g = z["albedo"] / z["albedo"].max()
+    s = float((a * g).sum() / max((a * a).sum(), 1e-30))
+    mse = float(np.mean((s * a - g) ** 2))
+    psnr = 10 * math.log10(1.0 / max(mse, 1e-30))
+    return dict(build=statistics.median(builds), run=statistics.median(layer),
+                total=statistics.median([b + r for b, r in zip(builds, runs, strict=True)]),
+                first=first,
+                mem=peak, rmse_mm=rmse, psnr=psnr, shape=list(vol.shape),
+                planes=int(rec.z.numel()))
+
+
+def run_child(spec: dict) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", json.dumps(spec)]
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
+    if proc.returncode != 0:
+        return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------------------- y-tal
+def run_ytal(py: str, npz: str, case: dict, methods, repeats: int) -> dict:
+    z = dict(np.load(npz))
+    spacing = float(z["grid"][0, 1, 0] - z["grid"][0, 0, 0])
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "ytal_input.npz")
+        np.savez(path, H=z["transient"], grid=z["grid"], delta_t=z["delta_t"],
+                 t_start=z["t_start"], zmin=Z_RANGE[0], zmax=Z_RANGE[1],
+                 planes=case["planes"], wavelength=2 * spacing, cycles=4.0)
+        cmd = [py, str(HERE / "ytal_driver.py"), path, "--methods", *methods,
+               "--repeats", str(repeats)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+    if proc.returncode != 0:
+        msg = proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed"
+        return {m: {"error": msg} for m in methods}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------------------- main
+def fmt(x, spec="8.3f"):
+    return f"{x:{spec}}" if isinstance(x, (int, float)) and math.isfinite(x) else \
+        f"{'-':>{spec.split('.')[0]}}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=max(1, os.cpu_count() or 1))
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--ytal-python", default=os.environ.get("NLOSNET_YTAL_PYTHON"),
+                    help="interpreter with y-tal installed (env NLOSNET_YTAL_PYTHON)")
+    ap.add_argument("--ytal-repeats", type=int, default=2)
+    ap.add_argument("--no-skip-table", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="2 repeats, 32x32 cases only")
+    ap.add_argument("--json", help="also write all numbers to this JSON file")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(child(json.loads(args.child))))
+        return 0
+    if args.quick:
+        args.repeats = 2
+        args.cases = [c for c in args.cases if c != "conf64"]
+    import torch
+
+    print(f"# bench_baselines: torch {torch.__version__}, {args.threads} threads, "
+          f"{args.repeats} repeats, {os.cpu_count()} CPUs", flush=True)
+    rows, ytal, results = [], {}, {"rows": [], "ytal": {}, "skip": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        npz = {}
+        for key in args.cases:
+            cap = make_capture(CASES[key])
+            npz[key] = os.path.join(tmp, f"{key}.npz")
+            np.savez(npz[key], **cap)
+        for key in args.cases:
+            case = CASES[key]
+            plan = [(m, "", {}) for m in args.methods]
+            if key == "conf32" and "fbp" in args.methods:
+                plan.append(("fbp", "to 64^3", {"xy_upsample": 2, "planes": 64}))
+            for method, variant, extra in plan:
+                spec = dict(npz=npz[key], method=method, repeats=args.repeats,
+                            threads=args.threads, planes=extra.get("planes", case["planes"]),
+                            options={k: v for k, v in extra.items() if k != "planes"})
+                r = run_child(spec)
+                rows.append((key, method, variant, r))
+                print(f"  {case['label']:24s} {method:4s} {variant:8s} "
+                      f"total {fmt(r.get('total'))} s", file=sys.stderr, flush=True)
+            if args.ytal_python and key in ("conf32", "conf64"):
+                want = ["bp", "fbp", "pf", "fk"] if key == "conf32" else ["pf", "fk"]
+                ytal[key] = run_ytal(args.ytal_python, npz[key], case, want,
+                                     args.ytal_repeats if key == "conf32" else 1)
+        skip_rows = []
+        if not args.no_skip_table and "conf32" in args.cases:
+            case = CASES["conf32"]
+            for method in args.methods:
+                spec = dict(npz=npz["conf32"], method=method, repeats=args.repeats,
+                            threads=args.threads, planes=case["planes"])
+                on = next(r for k, m, v, r in rows if k == "conf32" and m == method and not v)
+                off = run_child({**spec, "crop": False})
+                skip_rows.append((f"{method}: time crop", on, off))
+            if "bp" in args.methods:
+                spec = dict(npz=npz["conf32"], method="bp", repeats=args.repeats,
+                            threads=args.threads, planes=case["planes"], empty_half=True)
+                on = run_child(spec)
+                off = run_child({**spec, "options": {"skip_empty": False}})
+                skip_rows.append(("bp: half the scan empty", on, off))
+
+    # ------------------------------------------------------------------ tables
+    print()
+    print("## Classical reconstructions (fp32; times in s, memory in MB)")
+    print(f"| {'capture':24s} | {'method':13s} | {'planes':>6s} | {'total':>7s} | "
+          f"{'build':>7s} | {'run':>7s} | {'first':>7s} | {'mem':>6s} | "
+          f"{'depth RMSE mm':>13s} | {'albedo PSNR':>11s} | {'bar':>9s} |")
+    print("|" + "|".join("-" * (w + 2) for w in (24, 13, 6, 7, 7, 7, 7, 6, 13, 11, 9)) + "|")
+    for key, method, variant, r in rows:
+        name = f"{method} {variant}".strip()
+        bar = BARS.get((key, method, variant))
+        verdict = "" if bar is None else (
+            f"{'ok' if r.get('total', math.inf) <= bar else 'MISS'} {bar:g}")
+        if "error" in r:
+            print(f"| {CASES[key]['label']:24s} | {name:13s} | error: {r['error'][:80]}")
+            continue
+        print(f"| {CASES[key]['label']:24s} | {name:13s} | {r['planes']:6d} | "
+              f"{fmt(r['total'], '7.3f')} | {fmt(r['build'], '7.3f')} | "
+              f"{fmt(r['run'], '7.3f')} | {fmt(r['first'], '7.3f')} | {fmt(r['mem'], '6.0f')} | "
+              f"{fmt(r['rmse_mm'], '13.1f')} | {fmt(r['psnr'], '11.1f')} | {verdict:>9s} |")
+        results["rows"].append(dict(case=key, method=method, variant=variant, **r))
+    if ytal:
+        print()
+        print("## Against y-tal 0.20 on the same captures (total time, s)")
+        print(f"| {'capture':24s} | {'method':6s} | {'ours':>7s} | {'y-tal':14s} | "
+              f"{'y-tal s':>8s} | {'speed-up':>8s} | {'needed':>6s} |")
+        print("|" + "|".join("-" * (w + 2) for w in (24, 6, 7, 14, 8, 8, 6)) + "|")
+        for key, yt in ytal.items():
+            for k2, method, variant, r in rows:
+                if k2 != key or variant or "error" in r:
+                    continue
+                ym = YTAL_NEAREST[method]
+                entry = yt.get(ym)
+                if entry is None:
+                    continue
+                need = 20 if method in ("bp", "fbp", "pf") else 5
+                if entry.get("times"):
+                    ys = statistics.median(entry["times"])
+                    up = ys / r["total"]
+                    print(f"| {CASES[key]['label']:24s} | {method:6s} | {r['total']:7.3f} | "
+                          f"{ym:14s} | {ys:8.2f} | {up:7.0f}x | {need:5d}x |")
+                    results["ytal"].setdefault(key, {})[method] = dict(
+                        ytal_method=ym, ytal_s=ys, ours_s=r["total"], speedup=up)
+                else:
+                    print(f"| {CASES[key]['label']:24s} | {method:6s} | {r['total']:7.3f} | "
+                          f"{ym:14s} | error: {entry.get('error', '')[:60]}")
+    if skip_rows:
+        print()
+        print("## What the skips save (confocal 32x32x256, total time)")
+        print(f"| {'skip':24s} | {'on s':>7s} | {'off s':>7s} | {'saved':>6s} | "
+              f"{'mem on':>6s} | {'mem off':>7s} | {'RMSE on':>7s} | {'RMSE off':>8s} |")
+        print("|" + "|".join("-" * (w + 2) for w in (24, 7, 7, 6, 6, 7, 7, 8)) + "|")
+        for name, on, off in skip_rows:
+            if "error" in on or "error" in off:
+                print(f"| {name:24s} | error: {on.get('error') or off.get('error')}")
+                continue
+            saved = 1 - on["total"] / off["total"]
+            print(f"| {name:24s} | {on['total']:7.3f} | {off['total']:7.3f} | {saved:6.0%} | "
+                  f"{on['mem']:6.0f} | {off['mem']:7.0f} | {on['rmse_mm']:7.1f} | "
+                  f"{off['rmse_mm']:8.1f} |")
+            results["skip"].append(dict(skip=name, on=on, off=off))
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

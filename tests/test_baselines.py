@@ -1,0 +1,455 @@
+"""Classical reconstructions: positions, inversion, agreement, adjoints, dtypes, gradients,
+time cropping, and clear errors.
+
+Synthetic data come from the forward model of :mod:`baselines.forward` (point voxels at
+voxel centres), blurred by the detector's 60 ps jitter of ``conventions.md``.
+"""
+
+import math
+
+import pytest
+import torch
+
+from baselines.backprojection import BackProjection, backproject
+from baselines.filters import (
+    JITTER_FWHM_M,
+    filter_volume,
+    morlet_filter,
+    temporal_jitter,
+)
+from baselines.fk import FK
+from baselines.forward import ThreeBounceOperator
+from baselines.geometry import KINDS, Scan, VoxelGrid, pixel_centres, wall_grid
+from baselines.lct import LCT
+from baselines.maps import volume_maps
+from baselines.methods import METHODS, Reconstructor, reconstruct
+from baselines.nmo import moveout, to_confocal
+from baselines.phasor import RSD
+
+N, T, DT = 16, 160, 0.015  # 1 m wall, 16 x 16 scan, 2.4 m of path in 1.5 cm bins
+Z_RANGE = (0.3, 1.0)
+
+
+def make_scan(kind, n=N, n_bins=T, dt=DT, width=1.0):
+    laser = None
+    if kind == "single_laser":
+        laser = torch.tensor([[[0.05, -0.05, 0.0]]], dtype=torch.float64)
+    elif kind == "exhaustive":
+        laser = wall_grid(0.5, 2)
+    return Scan(kind, wall_grid(width, n), dt, 0.0, n_bins, laser)
+
+
+def render(scan, voxels, rho, jitter=JITTER_FWHM_M):
+    op = ThreeBounceOperator(scan.kind, scan.sensor_grid, voxels, scan.n_bins, scan.delta_t,
+                             scan.t_start, laser_grid=scan.laser_grid)
+    return temporal_jitter(op.A(rho), scan.delta_t, jitter)
+
+
+def point(scan, p):
+    vox = VoxelGrid(*(torch.tensor([c], dtype=torch.float64) for c in p))
+    return render(scan, vox, torch.ones(1, 1, 1, 1, dtype=torch.float64))
+
+
+def patch(scan, centre, side, depth, n=6):
+    """A small square plane parallel to the wall, sampled by ``n x n`` points."""
+    xs = torch.linspace(centre[0] - side / 2, centre[0] + side / 2, n, dtype=torch.float64)
+    ys = torch.linspace(centre[1] - side / 2, centre[1] + side / 2, n, dtype=torch.float64)
+    vox = VoxelGrid(xs, ys, torch.tensor([depth], dtype=torch.float64))
+    return render(scan, vox, torch.ones(1, 1, n, n, dtype=torch.float64) / n ** 2)
+
+
+def peak_xyz(volume, z, scan):
+    """(x, y, z) of the largest ``|volume|`` voxel, on the scan's lateral grid."""
+    v = volume[0].abs()
+    zz, hh, ww = v.shape
+    i = int(v.argmax())
+    iz, iy, ix = i // (hh * ww), (i // ww) % hh, i % ww
+    ax = scan.axes
+    return ax.x0 + ix * ax.dx, ax.y0 + iy * ax.dy, float(z[iz])
+
+
+_CACHE = {}
+
+
+def reconstructor(method, kind):
+    key = (method, kind)
+    if key not in _CACHE:
+        _CACHE[key] = Reconstructor(method, make_scan(kind), Z_RANGE)
+    return _CACHE[key]
+
+
+# --------------------------------------------------------------------------- positions
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("method", METHODS)
+def test_point_scatterer_comes_back_within_one_voxel(method, kind):
+    scan = make_scan(kind)
+    p = (0.1, -0.15, 0.6)
+    rec = reconstructor(method, kind)
+    vol = rec(point(scan, p).float())
+    assert vol.shape == (1, rec.z.numel(), N, N) and vol.dtype == torch.float32
+    x, y, z = peak_xyz(vol, rec.z, scan)
+    dz = float(rec.z[1] - rec.z[0])
+    assert abs(x - p[0]) <= scan.axes.dx and abs(y - p[1]) <= scan.axes.dy
+    assert abs(z - p[2]) <= dz, (z, p[2], dz)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("method", METHODS)
+def test_small_plane_comes_back_within_one_voxel(method, kind):
+    scan = make_scan(kind)
+    centre, side, depth = (-0.175, 0.125), 0.15, 0.75
+    rec = reconstructor(method, kind)
+    vol = rec(patch(scan, centre, side, depth).float())
+    maps = volume_maps(vol, rec.z, mask_fraction=0.5)
+    m, alb = maps.mask[0], maps.albedo[0]
+    ax = scan.axes
+    xs = ax.x0 + torch.arange(N, dtype=torch.float64) * ax.dx
+    ys = ax.y0 + torch.arange(N, dtype=torch.float64) * ax.dy
+    wgt = (alb * m).double()
+    cx = float((wgt.sum(0) * xs).sum() / wgt.sum())
+    cy = float((wgt.sum(1) * ys).sum() / wgt.sum())
+    dz = float(rec.z[1] - rec.z[0])
+    assert abs(cx - centre[0]) <= ax.dx and abs(cy - centre[1]) <= ax.dy, (cx, cy)
+    z_med = float(maps.depth[0][m].median())
+    assert abs(z_med - depth) <= dz, (z_med, depth, dz)
+    # the mask is compact: it lies within one voxel of the patch
+    iy, ix = torch.nonzero(m, as_tuple=True)
+    assert (xs[ix] - centre[0]).abs().max() <= side / 2 + 1.5 * ax.dx
+    assert (ys[iy] - centre[1]).abs().max() <= side / 2 + 1.5 * ax.dy
+
+
+# --------------------------------------------------------------------------- LCT / f-k
+def _height_field(n=32, dt=0.01, n_bins=256):
+    """A curved, tilted surface with a varying albedo, rendered by the forward model."""
+    scan = Scan.confocal_wall(1.0, n, n_bins, dt)
+    xs = pixel_centres(1.0, n)
+    zf = torch.arange(0.40, 0.70, 0.0025, dtype=torch.float64)
+    yy, xx = torch.meshgrid(xs, xs, indexing="ij")
+    depth = 0.55 + 0.15 * xx + 0.05 * torch.cos(4 * yy)
+    inside = (xx.abs() < 0.3) & (yy.abs() < 0.3)
+    albedo = (0.6 + 0.4 * torch.cos(6 * xx) * torch.sin(5 * yy)) * inside
+    rho = torch.zeros(1, zf.numel(), n, n, dtype=torch.float64)
+    iz = ((depth - zf[0]) / 0.0025).round().long().clamp(0, zf.numel() - 1)
+    rho[0].scatter_(0, iz[None], albedo[None])
+    tau = render(scan, VoxelGrid(xs, xs, zf), rho)
+    return scan, tau, depth, albedo, inside
+
+
+def test_lct_inverts_the_forward_model_on_a_synthetic_surface():
+    """Stated: depth RMSE 2.0 mm (planes 5 mm apart), albedo error 0.14 after a scale fit,
+    mask IoU 0.96, on noise-free data (Wiener SNR 100). The volume itself is not compared
+    voxel by voxel: the axial response spreads each surface over about three planes."""
+    scan, tau, depth, albedo, inside = _height_field()
+    lct = LCT(scan, (0.3, 0.9), snr=100.0)
+    maps = volume_maps(lct(tau), lct.z, 0.25)
+    err = (maps.depth[0] - depth)[inside]
+    assert err.pow(2).mean().sqrt() < 0.003
+    a, g = maps.albedo[0][inside], albedo[inside]
+    scale = (a @ g) / (a @ a)
+    assert (scale * a - g).norm() / g.norm() < 0.2
+    iou = (maps.mask[0] & inside).sum() / (maps.mask[0] | inside).sum()
+    assert iou > 0.9
+
+
+def test_lct_wiener_error_shrinks_as_the_data_get_cleaner():
+    """Photon noise: the albedo error at 1e6 photons per scan point is below that at 1e3."""
+    scan, tau, depth, albedo, inside = _height_field(n=16, n_bins=200)
+    lct = LCT(scan, (0.3, 0.9), snr=10.0)
+    errs = []
+    for photons in (1e3, 1e6):
+        g = torch.Generator().manual_seed(0)
+        s = photons / tau.sum((1,)).mean()
+        noisy = torch.poisson(tau * s, generator=g)
+        a = volume_maps(lct(noisy), lct.z).albedo[0][inside]
+        ref = albedo[inside]
+        errs.append(float(((a @ ref) / (a @ a) * a - ref).norm() / ref.norm()))
+    assert errs[1] < errs[0]
+
+
+def test_fk_and_lct_agree_on_a_plane():
+    scan = make_scan("confocal", n=24, n_bins=200, dt=0.01)
+    tau = patch(scan, (0.05, -0.05), 0.4, 0.55, n=16)
+    vl = LCT(scan, Z_RANGE)
+    vf = FK(scan, Z_RANGE)
+    ml, mf = volume_maps(vl(tau), vl.z, 0.5), volume_maps(vf(tau), vf.z, 0.5)
+    both = ml.mask[0] & mf.mask[0]
+    assert both.sum() >= 0.8 * max(ml.mask[0].sum(), mf.mask[0].sum())
+    dz = float(vl.z[1] - vl.z[0])
+    assert (ml.depth[0][both] - mf.depth[0][both]).abs().max() <= dz + 1e-9
+    assert (ml.depth[0][both] - 0.55).abs().median() <= dz
+
+
+def test_lct_handles_any_number_of_bins_and_the_bp_variant():
+    p = (0.1, -0.15, 0.6)
+    for n_bins in (97, 211, 300):  # any T: a prime, an odd, a window cut by the depth range
+        scan = make_scan("confocal", n_bins=n_bins)
+        tau = point(scan, p)
+        for method in ("wiener", "bp"):
+            lct = LCT(scan, Z_RANGE, method=method, radiometry="retroreflective")
+            x, y, z = peak_xyz(lct(tau), lct.z, scan)
+            assert abs(z - p[2]) <= float(lct.z[1] - lct.z[0])
+            assert abs(x - p[0]) <= scan.axes.dx and abs(y - p[1]) <= scan.axes.dy
+
+
+# --------------------------------------------------------------------------- adjoints
+def _dot_test(fwd, adj, x, y):
+    lhs, rhs = (fwd(x) * y).sum(), (x * adj(y)).sum()
+    return float((lhs - rhs).abs() / (lhs.abs() + rhs.abs()))
+
+
+def test_lct_model_adjoint_dot_product():
+    scan = make_scan("confocal", n=8, n_bins=90, dt=0.02)
+    lct = LCT(scan, (0.2, 0.8), oversample=1.5)
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2, lct.z.numel(), 8, 8, generator=g, dtype=torch.float64)
+    y = torch.rand(2, lct.k1 - lct.k0, 8, 8, generator=g, dtype=torch.float64)
+    assert _dot_test(lct.A, lct.A_adjoint, x, y) < 1e-12
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("lattice", [True, False])
+def test_bp_adjoint_weighting_is_the_forward_adjoint(kind, lattice):
+    scan = make_scan(kind, n=6, n_bins=90, dt=0.0213)
+    if lattice:  # voxels under the scan points, half the spacing apart: the fast path
+        xs = pixel_centres(1.0, 12)
+    else:  # an unrelated lateral spacing: the general path
+        xs = torch.linspace(-0.41, 0.37, 7, dtype=torch.float64)
+    vox = VoxelGrid(xs, xs, torch.linspace(0.31, 0.77, 5, dtype=torch.float64))
+    bp = BackProjection(scan, vox, weighting="adjoint")
+    assert bp._plan(torch.device("cpu")).lattice is lattice
+    op = ThreeBounceOperator(kind, scan.sensor_grid, vox, scan.n_bins, scan.delta_t, 0.0,
+                             laser_grid=scan.laser_grid)
+    y = torch.rand(2, *scan.transient_shape, generator=torch.Generator().manual_seed(1),
+                   dtype=torch.float64)
+    torch.testing.assert_close(bp(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
+    # and so the normalised dot-product test holds for (A, BP)
+    x = torch.rand(2, *vox.shape, dtype=torch.float64)
+    assert _dot_test(op.A, bp, x, y) < 1e-12
+
+
+def test_moveout_conserves_counts_and_is_exact_straight_ahead():
+    g = torch.Generator().manual_seed(0)
+    sep = torch.tensor([0.0, 0.2, 0.5], dtype=torch.float64)
+    traces = torch.zeros(1, 200, 3, dtype=torch.float64)
+    traces[0, 120:180] = torch.rand(60, 3, generator=g, dtype=torch.float64)
+    out = moveout(traces, sep, 0.01)
+    torch.testing.assert_close(out.sum(1), traces.sum(1), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(out[..., 0], traces[..., 0])  # zero separation: identity
+    # a scatterer straight ahead of the midpoint at depth d: path 2 sqrt(d^2 + (D/2)^2)
+    d, D = 0.6, 0.5
+    t = 2 * math.sqrt(d ** 2 + (D / 2) ** 2)
+    one = torch.zeros(1, 200, 1, dtype=torch.float64)
+    one[0, int(t / 0.01), 0] = 1.0
+    mo = moveout(one, torch.tensor([D], dtype=torch.float64), 0.01)
+    centre = float((mo[0, :, 0] * (torch.arange(200) + 0.5)).sum() * 0.01)
+    assert abs(centre - 2 * d) < 0.01
+
+
+def test_normal_moveout_single_laser_depth_error():
+    """Stated: a 0.4 m plane at 0.55 m lit by one laser 0.3 m off the scan centre (16 x 16
+    scan, 1.5 cm bins, data from the forward model) comes back through normal moveout with
+    a depth RMS error on the mask of 4.2 mm by LCT and 6.3 mm by f-k (planes 7.5 mm apart);
+    bp on the same data, without moveout, 11 mm (planes 15 mm apart)."""
+    scan = Scan("single_laser", wall_grid(1.0, N), DT, 0.0, T,
+                torch.tensor([[[0.3, 0.0, 0.0]]], dtype=torch.float64))
+    tau = patch(scan, (0.0, 0.0), 0.4, 0.55, n=16)
+    conf_tau, conf = to_confocal(tau, scan)
+    assert conf.kind == "confocal" and conf_tau.shape[1] >= scan.n_bins
+    assert conf.t_start <= scan.t_start
+    # one laser: every sensor has its own midpoint cell, so the moveout keeps every count
+    torch.testing.assert_close(conf_tau.sum(), tau.sum(), rtol=1e-9, atol=0)
+    for method, bound in (("lct", 0.005), ("fk", 0.0075)):
+        rec = Reconstructor(method, scan, Z_RANGE)
+        maps = volume_maps(rec(tau), rec.z, 0.5)
+        err = maps.depth[0][maps.mask[0]] - 0.55
+        assert maps.mask[0].sum() >= 10
+        assert err.pow(2).mean().sqrt() < bound, (method, err)
+
+
+# --------------------------------------------------------------------------- dtypes
+@pytest.mark.parametrize("method", METHODS)
+def test_float32_and_float64_agree(method):
+    scan = make_scan("confocal", n=8, n_bins=100, dt=0.02)
+    tau = patch(scan, (0.0, 0.1), 0.3, 0.6, n=8) + point(scan, (-0.2, -0.2, 0.45))
+    rec = Reconstructor(method, scan, Z_RANGE)
+    v64 = rec(tau)
+    v32 = rec(tau.float())
+    assert v64.dtype == torch.float64 and v32.dtype == torch.float32
+    err = (v32.double() - v64).norm() / v64.norm()
+    assert err < 1e-4, err
+
+
+def test_batches_are_independent():
+    scan = make_scan("single_laser", n=8, n_bins=100, dt=0.02)
+    a, b = point(scan, (0.1, 0.1, 0.5)), point(scan, (-0.2, 0.0, 0.7))
+    for method in METHODS:
+        rec = Reconstructor(method, scan, Z_RANGE)
+        both = rec(torch.cat([a, b]))
+        torch.testing.assert_close(both[1:], rec(b), rtol=1e-9, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- gradients
+def _tiny():
+    scan = make_scan("confocal", n=4, n_bins=24, dt=0.05)
+    g = torch.Generator().manual_seed(0)
+    tau = (torch.rand(1, 24, 4, 4, generator=g, dtype=torch.float64) + 0.1)
+    return scan, tau.requires_grad_()
+
+
+@pytest.mark.parametrize("name", ["lct", "lct_bp", "fk", "fk_linear", "rsd", "bp", "pf"])
+def test_float64_gradcheck_on_tiny_inputs(name):
+    scan, tau = _tiny()
+    z = torch.tensor([0.25, 0.35, 0.45], dtype=torch.float64)
+    layer = {
+        "lct": lambda: LCT(scan, (0.2, 0.5)),
+        "lct_bp": lambda: LCT(scan, (0.2, 0.5), method="bp"),
+        "fk": lambda: FK(scan, (0.2, 0.5)),  # sqrt amplitude: positive input
+        "fk_linear": lambda: FK(scan, (0.2, 0.5), amplitude="linear"),
+        "rsd": lambda: RSD(scan, z, pad=2),
+        "bp": lambda: Reconstructor("fbp", scan, (0.2, 0.5), depth_planes=4),
+        "pf": lambda: Reconstructor("pf", scan, (0.2, 0.5), depth_planes=3),
+    }[name]()
+    assert torch.autograd.gradcheck(layer, (tau,), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_gradients_flow_through_every_method_in_float32():
+    scan = make_scan("confocal", n=8, n_bins=100, dt=0.02)
+    tau = point(scan, (0.0, 0.0, 0.5)).float().requires_grad_()
+    for method in METHODS:
+        vol, _ = reconstruct(tau, scan, method, Z_RANGE)
+        (g,) = torch.autograd.grad(vol.square().sum(), tau)
+        assert torch.isfinite(g).all() and g.abs().sum() > 0, method
+
+
+# --------------------------------------------------------------------------- skipping
+@pytest.mark.parametrize("kind", ["confocal", "single_laser"])
+@pytest.mark.parametrize("method", METHODS)
+def test_bins_outside_the_path_window_are_never_read(method, kind):
+    """Poison every bin the depth range cannot produce (plus the wavelet's support for pf):
+    the output is unchanged, so the crop happens before any FFT or back-projection."""
+    scan = make_scan(kind)
+    tau = patch(scan, (0.0, 0.0), 0.3, 0.6)
+    rec = Reconstructor(method, scan, (0.45, 0.8))
+    ref = rec(tau)
+    k0, k1 = scan.bin_window((0.45, 0.8))
+    if method == "pf":
+        k0, k1 = rec.core.k0, rec.core.k1
+    poisoned = tau.clone()
+    poisoned[:, :k0] = float("nan")
+    poisoned[:, k1:] = float("inf")
+    out = rec(poisoned)
+    assert torch.isfinite(out).all()
+    torch.testing.assert_close(out, ref, rtol=0, atol=0)
+    assert k1 - k0 < 0.75 * scan.n_bins  # the window is a real saving here
+
+
+def test_empty_scan_points_are_skipped_without_changing_the_result():
+    scan = make_scan("confocal")
+    tau = patch(scan, (0.0, 0.0), 0.3, 0.6)
+    tau[..., :8] = 0  # half the scan points carry no counts
+    vox = Reconstructor("bp", scan, Z_RANGE).voxels
+    a = backproject(tau, scan, vox, skip_empty=True, chunk_elements=1 << 12)
+    b = backproject(tau, scan, vox, skip_empty=False, chunk_elements=1 << 22)
+    torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- filters, maps
+def test_temporal_jitter_conserves_counts_and_has_the_stated_width():
+    tau = torch.zeros(1, 200, 1, 1, dtype=torch.float64)
+    tau[0, 100] = 1.0
+    out = temporal_jitter(tau, 0.002)[0, :, 0, 0]
+    assert float(out.sum()) == pytest.approx(1.0, abs=1e-12)
+    half = out >= out.max() / 2
+    width = float(half.sum()) * 0.002
+    assert abs(width - JITTER_FWHM_M) <= 0.002 + 1e-9
+
+
+def test_volume_filters_peak_on_a_surface_and_morlet_keeps_its_band():
+    vol = torch.zeros(1, 20, 9, 9, dtype=torch.float64)
+    vol[0, 10] = 1.0
+    for kind in ("laplacian_z", "laplacian", "log"):
+        out = filter_volume(vol, kind)
+        assert int(out[0, :, 4, 4].argmax()) == 10, kind
+    t = torch.arange(400, dtype=torch.float64) * 0.005
+    tau = (torch.cos(2 * math.pi * t / 0.1) + torch.cos(2 * math.pi * t / 0.02))[None, :]
+    ph = morlet_filter(tau, 0.005, wavelength=0.1, cycles=6, dim=1)
+    mid = ph[0, 100:300].abs()
+    # the 0.1 m wave at unit gain on its positive frequency (half a real cosine's amplitude),
+    # the 0.02 m one gone
+    assert (mid - 0.5).abs().max() < 0.02
+
+
+def test_volume_maps_depth_albedo_mask():
+    z = torch.linspace(0.3, 0.9, 7, dtype=torch.float64)
+    vol = torch.zeros(2, 7, 3, 4, dtype=torch.float64)
+    vol[0, 2, 1, 1] = 4.0
+    vol[0, 5, 0, 3] = -2.0  # magnitude counts
+    vol[1, 6, 2, 0] = 1e-3
+    m = volume_maps(vol, z, mask_fraction=0.25)
+    assert m.depth.shape == m.albedo.shape == m.mask.shape == (2, 3, 4)
+    assert float(m.depth[0, 1, 1]) == pytest.approx(0.5)
+    assert float(m.depth[0, 0, 3]) == pytest.approx(0.8)
+    assert float(m.albedo[0, 0, 3]) == pytest.approx(0.5)
+    assert m.mask[0].sum() == 2 and m.mask[1].sum() == 1
+    with pytest.raises(ValueError, match="z: expected 7 depths"):
+        volume_maps(vol, z[:5])
+
+
+# --------------------------------------------------------------------------- errors
+def test_clear_errors():
+    scan = make_scan("confocal", n=8, n_bins=50, dt=0.02)
+    rec = Reconstructor("bp", scan, Z_RANGE)
+    with pytest.raises(ValueError, match=r"expected \(B, 50, 8, 8\) for this confocal scan"):
+        rec(torch.zeros(1, 49, 8, 8))
+    with pytest.raises(TypeError, match="floating"):
+        rec(torch.zeros(1, 50, 8, 8, dtype=torch.int64))
+    with pytest.raises(ValueError, match="method: expected one of"):
+        Reconstructor("sart", scan)
+    with pytest.raises(ValueError, match=r"lct: unknown option\(s\) \['sigma'\]"):
+        Reconstructor("lct", scan, sigma=2)
+    with pytest.raises(ValueError, match="z_range"):
+        Reconstructor("fk", scan, (0.9, 0.3))
+    with pytest.raises(ValueError, match="confocal"):
+        LCT(make_scan("single_laser", n=8, n_bins=50, dt=0.02))
+    jittered = wall_grid(1.0, 8).clone()
+    jittered[2, 3, 0] += 0.01
+    irregular = Scan("confocal", jittered, 0.02, 0.0, 50)
+    with pytest.raises(ValueError, match="regular"):
+        RSD(irregular, torch.tensor([0.5]))
+    with pytest.raises(ValueError, match="regular"):
+        FK(irregular)
+    # bp works on an irregular grid (the general path)
+    out = Reconstructor("bp", irregular, Z_RANGE)(torch.rand(1, 50, 8, 8))
+    assert torch.isfinite(out).all()
+    with pytest.raises(ValueError, match="laser_grid: required"):
+        Scan("single_laser", wall_grid(1.0, 4), 0.02, 0.0, 50)
+    with pytest.raises(ValueError, match="time window"):
+        Scan.confocal_wall(1.0, 4, 10, 0.01).default_z_range(z_near=1.0)
+
+
+def test_method_lists_agree_with_the_cli():
+    from nlosnet.reconstruct import METHODS as CLI_METHODS
+
+    assert tuple(CLI_METHODS) == tuple(METHODS) == ("bp", "fbp", "pf", "rsd", "lct", "fk")
+
+
+def test_time_crop_switch_only_changes_cost():
+    """``time_crop(False)`` builds the methods on the whole window (what ``bench/`` compares
+    with): back-projection is identical, the others find the same depths."""
+    from baselines.geometry import time_crop
+
+    scan = make_scan("confocal")
+    tau = patch(scan, (0.0, 0.0), 0.3, 0.6) + point(scan, (0.2, 0.2, 0.8))
+    for method in METHODS:
+        on = Reconstructor(method, scan, (0.45, 0.9))
+        with time_crop(False):
+            off = Reconstructor(method, scan, (0.45, 0.9))
+        assert off.core is not None
+        a, b = on(tau), off(tau)
+        if method in ("bp", "fbp"):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+        ma, mb = volume_maps(a, on.z, 0.5), volume_maps(b, off.z, 0.5)
+        both = ma.mask[0] & mb.mask[0]
+        assert both.sum() >= 0.8 * ma.mask[0].sum()
+        dz = float(on.z[1] - on.z[0])
+        assert (ma.depth[0][both] - mb.depth[0][both]).abs().median() <= dz, method
