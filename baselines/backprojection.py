@@ -36,7 +36,7 @@ import math
 import torch
 from torch import nn
 
-from baselines.geometry import Scan, VoxelGrid
+from baselines.geometry import Scan, VoxelGrid, time_crop, time_crop_enabled
 
 WEIGHTINGS = ("none", "diffuse", "retroreflective", "adjoint")
 
@@ -289,12 +289,14 @@ class BackProjection(nn.Module):
         self.chunk_elements, self.skip_empty = chunk_elements, skip_empty
         _weight_powers(weighting, wall_cosines)
         self._plans: dict = {}
+        self._crop = time_crop_enabled()  # plans are made later, as the module was built
 
     def _plan(self, device) -> _Plan:
         key = str(device)
         if key not in self._plans:
-            self._plans[key] = _Plan(self.scan, self.voxels, self.weighting,
-                                     self.wall_cosines, device)
+            with time_crop(self._crop):
+                self._plans[key] = _Plan(self.scan, self.voxels, self.weighting,
+                                         self.wall_cosines, device)
         return self._plans[key]
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:

@@ -31,6 +31,11 @@ def time_crop(enabled: bool):
         _TIME_CROP.reset(token)
 
 
+def time_crop_enabled() -> bool:
+    """Whether methods built now crop time (see :func:`time_crop`)."""
+    return _TIME_CROP.get()
+
+
 def pixel_centres(side: float, n: int, centre: float = 0.0, *, dtype=torch.float64,
                   device=None) -> torch.Tensor:
     """``(n,)`` pixel-centre coordinates ``centre - side/2 + (i + 1/2) side / n``."""

@@ -12,7 +12,9 @@ sampled at 1e4 photons per scan point (seed 0), at the standard sizes of issue 3
   z in [0.3, 1.2] m (bp, fbp, pf, rsd; lct and f-k on their native planes), and fbp to
   64^3 voxels (``xy_upsample=2``, 64 planes);
 - confocal 64 x 64 x 512 (5 mm bins), 64 planes;
-- single-laser 32 x 32 x 256 (laser 0.25 m right of the wall centre), 32 planes.
+- single-laser 32 x 32 x 256 (laser 0.25 m right of the wall centre), 32 planes. Normal
+  moveout (lct, f-k) images only the region under the laser-sensor midpoints (the half of
+  the wall around the laser): the true shapes outside it count as depth error.
 
 Each measurement runs in its own process (so peak memory is that method's). Per repeat the
 method is built, run once and run again: ``build`` is the median time to build it (most
@@ -23,10 +25,15 @@ ratios use), ``run`` the median of the second run (a built layer, as in training
 above the process's level before building (MB; Linux ``clear_refs``).
 Errors against the ground truth on the sensor grid: depth RMSE on the true mask (mm) and
 albedo PSNR after a least-squares scale (dB). The skip table rebuilds each method with the
-time crop off (``baselines.geometry.time_crop(False)``) and bp with empty scan points not
-skipped. With ``--ytal-python`` (an interpreter with y-tal 0.20 and pyfftw) y-tal runs on
-the same captures and the table gives our speed-up over y-tal's nearest method (its ``pf``
-is RSD, its ``fbp`` Morlet-filtered BP; lct is compared with its f-k).
+time crop off (``baselines.geometry.time_crop(False)``) on a 32 x 32 x 512 capture of the
+same scene whose hidden volume is known to lie in z in [0.45, 0.95] m (the window is longer
+than the volume needs, as in the Stanford captures), and bp with half the scan points empty
+without and with skipping them; for bp and fbp also voxels over the volume only against
+every depth the window reaches. With ``--ytal-python`` (an interpreter with y-tal 0.20 and
+pyfftw) y-tal runs on the same captures and the table gives our speed-up over y-tal's
+nearest method (its ``pf`` is RSD, its ``fbp`` Morlet-filtered BP; lct is compared with its
+f-k). y-tal is not a dependency: ``python3.11 -m venv /tmp/ytal && /tmp/ytal/bin/pip
+install -c constraints.txt torch==2.13.0 y-tal==0.20.0 pyfftw``.
 """
 
 from __future__ import annotations
@@ -57,6 +64,11 @@ CASES = {
     "single32": dict(label="single-laser 32x32x256", kind="single_laser", n=32, bins=256,
                      dt=0.01, planes=32),
 }
+# the skip table: a window twice as long as the default, the hidden volume known to lie in
+# z in [0.45, 0.95] m (the scene's shapes are at 0.55 and 0.85 m)
+SKIP_CASE = dict(label="confocal 32x32x512", kind="confocal", n=32, bins=512, dt=0.01,
+                 planes=32)
+SKIP_Z = (0.45, 0.95)
 # (case, method, variant label, options); bars: (case, method, variant) -> seconds (total)
 BARS = {("conf64", "lct", ""): 0.5, ("conf64", "fk", ""): 0.8, ("conf64", "rsd", ""): 1.5,
         ("conf32", "fbp", "to 64^3"): 1.0}
@@ -136,7 +148,9 @@ def child(spec: dict) -> dict:
 
     def build():
         with time_crop(spec.get("crop", True)):
-            return Reconstructor(spec["method"], scan, Z_RANGE, depth_planes=planes, **opts)
+            zr = spec.get("z_range", Z_RANGE)
+            zr = scan.default_z_range(z_near=0.05) if zr == "window" else tuple(zr)
+            return Reconstructor(spec["method"], scan, zr, depth_planes=planes, **opts)
 
     builds, runs, layer, first = [], [], [], None
     vol = rec = None
@@ -257,17 +271,28 @@ def main() -> int:
                 ytal[key] = run_ytal(args.ytal_python, npz[key], case, want,
                                      args.ytal_repeats if key == "conf32" else 1)
         skip_rows = []
-        if not args.no_skip_table and "conf32" in args.cases:
-            case = CASES["conf32"]
+        if not args.no_skip_table:
+            path = os.path.join(tmp, "skip.npz")
+            np.savez(path, **make_capture(SKIP_CASE))
+            reps = max(args.repeats, 7)
             for method in args.methods:
-                spec = dict(npz=npz["conf32"], method=method, repeats=args.repeats,
-                            threads=args.threads, planes=case["planes"])
-                on = next(r for k, m, v, r in rows if k == "conf32" and m == method and not v)
-                off = run_child({**spec, "crop": False})
+                spec = dict(npz=path, method=method, repeats=reps, threads=args.threads,
+                            planes=SKIP_CASE["planes"], z_range=SKIP_Z)
+                on, off = run_child(spec), run_child({**spec, "crop": False})
                 skip_rows.append((f"{method}: time crop", on, off))
-            if "bp" in args.methods:
-                spec = dict(npz=npz["conf32"], method="bp", repeats=args.repeats,
-                            threads=args.threads, planes=case["planes"], empty_half=True)
+            for method in [m for m in ("bp", "fbp") if m in args.methods]:
+                # voxels: only the known volume, or every depth the window reaches (0.05 to
+                # 2.56 m) at the same plane spacing
+                spec = dict(npz=path, method=method, repeats=reps, threads=args.threads,
+                            planes=SKIP_CASE["planes"], z_range=SKIP_Z)
+                n_off = round(SKIP_CASE["planes"] * (2.56 - 0.05) / (SKIP_Z[1] - SKIP_Z[0]))
+                off = run_child({**spec, "z_range": "window", "planes": n_off})
+                on = next(r for name, r, _ in skip_rows if name == f"{method}: time crop")
+                skip_rows.append((f"{method}: volume's voxels", on, off))
+            if "bp" in args.methods and "conf32" in npz:
+                spec = dict(npz=npz["conf32"], method="bp", repeats=reps,
+                            threads=args.threads, planes=CASES["conf32"]["planes"],
+                            empty_half=True)
                 on = run_child(spec)
                 off = run_child({**spec, "options": {"skip_empty": False}})
                 skip_rows.append(("bp: half the scan empty", on, off))
@@ -319,7 +344,8 @@ def main() -> int:
                           f"{ym:14s} | error: {entry.get('error', '')[:60]}")
     if skip_rows:
         print()
-        print("## What the skips save (confocal 32x32x256, total time)")
+        print("## What the skips save (time crop: confocal 32x32x512, volume z in "
+              "[0.45, 0.95] m; empty points: confocal 32x32x256; total time)")
         print(f"| {'skip':24s} | {'on s':>7s} | {'off s':>7s} | {'saved':>6s} | "
               f"{'mem on':>6s} | {'mem off':>7s} | {'RMSE on':>7s} | {'RMSE off':>8s} |")
         print("|" + "|".join("-" * (w + 2) for w in (24, 7, 7, 6, 6, 7, 7, 8)) + "|")

@@ -453,3 +453,17 @@ def test_time_crop_switch_only_changes_cost():
         assert both.sum() >= 0.8 * ma.mask[0].sum()
         dz = float(on.z[1] - on.z[0])
         assert (ma.depth[0][both] - mb.depth[0][both]).abs().median() <= dz, method
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_method_runs_on_cuda_and_matches_the_cpu(kind):
+    scan = make_scan(kind, n=8, n_bins=100, dt=0.02)
+    tau = point(scan, (0.1, 0.0, 0.5)).float()
+    for method in METHODS:
+        rec = Reconstructor(method, scan, Z_RANGE)
+        cpu = rec(tau)
+        gpu = rec.to("cuda")(tau.cuda())
+        assert gpu.device.type == "cuda" and gpu.dtype == torch.float32
+        err = (gpu.cpu() - cpu).norm() / cpu.norm()
+        assert err < 1e-4, (method, float(err))
