@@ -143,7 +143,7 @@ def _window(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
     b = tau.shape[0]
     win = tau[:, plan.k0:plan.k1].reshape(b, plan.n_win, -1).transpose(1, 2)
     if plan.bin_weight is not None:
-        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.dtype)
+        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.real.dtype)
     return torch.nn.functional.pad(win, (0, 1))
 
 
@@ -160,7 +160,6 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     if live.numel() == 0:
         return out.reshape(b, *plan.shape)
     jy, jx = live // w, live % w
-    dtype = tau.dtype
     if plan.k_table is not None:
         kview = plan.view(plan.k_table)
     else:
@@ -187,7 +186,7 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
                 wgt = (rs * r_l) ** plan.a * (rs * r_l / z_v ** 2) ** plan.c
         vals = data[:, idx_data].gather(2, k.unsqueeze(0).expand(b, -1, -1))
         if wgt is not None:
-            vals = vals * wgt.to(dtype)
+            vals = vals * wgt.to(tau.real.dtype)
         out.add_(vals.sum(1))
     return out.reshape(b, *plan.shape)
 
@@ -215,14 +214,17 @@ def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
         vals = data[:, p].gather(2, k.long().unsqueeze(0).expand(b, -1, -1))
         if plan.a != 0 or plan.c != 0:
             wgt = (rl * r_s) ** plan.a * (rl * r_s / z_v ** 2) ** plan.c
-            vals = vals * wgt.to(tau.dtype)
+            vals = vals * wgt.to(tau.real.dtype)
         out.add_(vals.sum(1))
     return out.reshape(b, *plan.shape)
 
 
 def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool) -> torch.Tensor:
     scan = plan.scan
-    tau = scan.check(tau)
+    if tau.is_complex():  # the phasor field (baselines.phasor): check its real view
+        scan.check(tau.real)
+    else:
+        tau = scan.check(tau)
     fn = _bp_lattice if plan.lattice else _bp_generic
     if scan.kind == "confocal":
         return fn(tau, plan, None, chunk_elements, skip)

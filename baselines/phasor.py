@@ -86,13 +86,13 @@ class PhasorBackProjection(nn.Module):
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
-        b = tau.shape[0]
         tau = tau[:, self.k0:self.k1]
         ph = morlet_filter(tau, self.scan.delta_t, self.wavelength, self.cycles, dim=1)
-        both = torch.cat([ph.real, ph.imag], 0).to(tau.dtype)
-        v = self.bp(both)
+        cdt = torch.complex128 if tau.dtype == torch.float64 else torch.complex64
+        v = self.bp(ph.to(cdt))  # one complex gather per term instead of two real ones
         # tiny floor: the magnitude's gradient is 0, not NaN, where a voxel gets no signal
-        return torch.sqrt(v[:b] ** 2 + v[b:] ** 2 + torch.finfo(v.dtype).tiny)
+        mag2 = v.real ** 2 + v.imag ** 2
+        return torch.sqrt(mag2 + torch.finfo(mag2.dtype).tiny).to(tau.dtype)
 
 
 # ---------------------------------------------------------------------------- RSD
