@@ -229,7 +229,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output reconstruction .h5")
     p.add_argument("--png", help="also write a figure (front, top, depth)")
     p.set_defaults(func=cmd_reconstruct)
+    _plugin_commands(sub)
     return parser
+
+
+def _plugin_commands(sub) -> None:
+    """Subcommands registered by the packages that build on nlosnet (entry point group
+    ``nlosnet.commands``: a callable taking the subparsers), e.g. data_gen's data-gen."""
+    from importlib.metadata import entry_points
+
+    for ep in sorted(entry_points(group="nlosnet.commands"), key=lambda e: e.name):
+        try:
+            register = ep.load()
+        except ImportError as exc:  # an optional package that is not installed
+            log.debug("subcommands of %s unavailable: %s", ep.name, exc)
+            continue
+        register(sub)
 
 
 def _setup_logging(verbose: int, quiet: bool) -> None:
