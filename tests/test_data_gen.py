@@ -204,9 +204,11 @@ def test_mitsuba_matches_the_forward_model(kind, size):
 
 @sim
 def test_ground_truth_agrees_with_the_transient():
-    """At every foreground pixel the earliest return is at or before 2 x depth (+1 bin): the
-    nearest hidden point is never farther than the one straight ahead; for a fronto-parallel
-    rectangle it equals 2 x depth within 1 bin under the rectangle."""
+    """At every foreground pixel the earliest return is at or before 2 x depth: the nearest
+    hidden point is never farther than the one straight ahead (measured: within 1 bin at
+    >= 256 spp; at 64 spp up to 1.8 bins late where the nearest points go unsampled, so 2
+    bins are allowed); for a fronto-parallel rectangle it equals 2 x depth within 1 bin
+    under the rectangle."""
     from data_gen.render import render
 
     cfg = load_config(SMALL)
@@ -217,7 +219,7 @@ def test_ground_truth_agrees_with_the_transient():
         x = res["transient"]
         fg = res["mask"] & (x.max(0) > 0)
         first = np.argmax(x > 0, axis=0)
-        assert (first[fg] * dt <= 2 * res["depth"][fg] + dt).all()
+        assert (first[fg] * dt <= 2 * res["depth"][fg] + 2 * dt).all()
     spec = check_scene({"capture": SMALL["capture"], "objects": [
         {"shape": "rect", "size": [0.5, 0.4], "position": [0.0, 0.05, 0.6], "albedo": 0.7}]})
     res = render(spec, seed=0)
@@ -285,6 +287,13 @@ def test_resume_after_kill_gives_the_same_dataset(small_cfg, tmp_path):
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     assert a["transient"].shape == (n, 128, 16, 16)
     np.testing.assert_array_equal(a["index"], np.arange(n))
+    # every sample's ground truth agrees with its clean transient (see the test above)
+    dt = SMALL["capture"]["delta_t"]
+    for x, d, m in zip(a["transient_clean"], a["depth"], a["mask"], strict=True):
+        fg = m & (x.max(0) > 0)
+        assert fg.sum() >= 0.9 * m.sum()  # foreground pixels see their object
+        # at 64 spp the nearest points may go unsampled: up to 2 bins late (see below)
+        assert (np.argmax(x > 0, axis=0)[fg] * dt <= 2 * d[fg] + 2 * dt).all()
     # running again is a no-op
     proc = _cli("data-gen", "--config", small_cfg, "--n", n, "--out", out, "--no-progress")
     assert proc.wait(timeout=300) == 0
