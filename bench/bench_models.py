@@ -1,0 +1,142 @@
+"""Learned models against the classical methods on a held-out test split.
+
+Run::
+
+    .venv/bin/python bench/bench_models.py --test data/test.h5 --model runs/unet/best.pt \\
+        [--model runs/physics/best.pt ...] [--n 100] [--json out.json]
+
+Noise levels: the clean rendered transient (noise-free), and the SPAD model of
+conventions.md at 1e4 and 1e3 photons per scan point (jitter 60 ps, no background),
+re-noised from the clean transient with a fixed seed. Every classical method runs through
+``nlosnet.reconstruct.reconstruct_capture`` with no options (its default mask threshold);
+models run on the same transients. Metrics on the ground-truth mask, pooled over samples:
+depth RMSE and MAE (mm); mask IoU; albedo PSNR (dB) after one least-squares scale per sample
+over the mask (classical albedo is relative; the same fit is applied to the models); time per
+capture (s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+LEVELS = {"noise-free": None, "1e4 photons": 1e4, "1e3 photons": 1e3}
+CLASSICAL = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+
+
+class Acc:
+    def __init__(self):
+        self.sq = self.ab = self.n = self.inter = self.union = 0.0
+        self.psnr, self.times = [], []
+
+    def add(self, depth, albedo, mask, gt_d, gt_a, gt_m, seconds):
+        m = gt_m.astype(bool)
+        e = (depth - gt_d)[m]
+        self.sq += float((e ** 2).sum())
+        self.ab += float(np.abs(e).sum())
+        self.n += int(m.sum())
+        self.inter += float((mask & m).sum())
+        self.union += float((mask | m).sum())
+        a, g = albedo[m].astype(np.float64), gt_a[m].astype(np.float64)
+        s = float((a * g).sum() / max((a * a).sum(), 1e-30))
+        mse = float(np.mean((s * a - g) ** 2)) if m.any() else float("nan")
+        self.psnr.append(10 * math.log10(1.0 / max(mse, 1e-12)))
+        self.times.append(seconds)
+
+    def row(self) -> dict:
+        n = max(self.n, 1)
+        return {"depth_rmse_mm": 1000 * math.sqrt(self.sq / n),
+                "depth_mae_mm": 1000 * self.ab / n,
+                "mask_iou": self.inter / max(self.union, 1.0),
+                "albedo_psnr_db": float(np.mean(self.psnr)),
+                "time_s": float(np.median(self.times))}
+
+
+def noisy(clean: np.ndarray, photons, delta_t: float, rng) -> np.ndarray:
+    import torch
+
+    from baselines.filters import temporal_jitter
+
+    if photons is None:
+        return clean
+    jit = temporal_jitter(torch.as_tensor(clean, dtype=torch.float64)[None], delta_t)[0]
+    jit = jit.clamp_min(0).numpy()
+    lam = jit * (photons / max(jit.reshape(jit.shape[0], -1).sum(0).mean(), 1e-30))
+    return rng.poisson(lam).astype(np.float32)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--test", required=True, help="test-split dataset file")
+    ap.add_argument("--model", action="append", default=[], help="checkpoint (.pt); repeat")
+    ap.add_argument("--n", type=int, default=100, help="test samples (default 100)")
+    ap.add_argument("--methods", nargs="*", default=list(CLASSICAL))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", help="write the table as JSON")
+    args = ap.parse_args()
+    import h5py
+    import torch
+
+    from nlosnet.io.nlosnet_h5 import DatasetFile
+    from nlosnet.reconstruct import reconstruct_capture
+    from train.loop import load_model
+
+    torch.set_num_threads(2)
+    with DatasetFile(args.test) as ds:
+        tmpl = ds.capture(0)
+    with h5py.File(args.test, "r") as h5:
+        n = min(args.n, h5["transient"].shape[0])
+        clean = h5["transient_clean"][:n]
+        gt_d, gt_m, gt_a = h5["depth"][:n], h5["mask"][:n], h5["albedo"][:n]
+        specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
+    held = [any(o["shape"] in ("digit", "mesh") for o in s["objects"]) for s in specs]
+    models = {Path(p).parent.name + "/" + Path(p).name: load_model(p) for p in args.model}
+    results = {}
+    for level, photons in LEVELS.items():
+        rng = np.random.default_rng([args.seed, int(photons or 0)])
+        taus = [noisy(clean[i], photons, tmpl.delta_t, rng) for i in range(n)]
+        for method in args.methods:
+            acc = Acc()
+            for i in range(n):
+                cap = tmpl.replace(transient=taus[i])
+                r = reconstruct_capture(cap, method)
+                acc.add(r.depth, r.albedo, r.mask, gt_d[i], gt_a[i], gt_m[i], r.runtime_s)
+            results[(level, method)] = acc.row()
+            print(f"  {level:12s} {method:14s} {results[(level, method)]}", file=sys.stderr,
+                  flush=True)
+        for name, model in models.items():
+            acc = Acc()
+            with torch.no_grad():
+                for i in range(n):
+                    x = torch.as_tensor(taus[i])[None]
+                    t0 = time.perf_counter()
+                    p = model(x)[0].numpy()
+                    dt = time.perf_counter() - t0
+                    acc.add(p[0], p[1], p[2] > 0, gt_d[i], gt_a[i], gt_m[i], dt)
+            results[(level, name)] = acc.row()
+            print(f"  {level:12s} {name:14s} {results[(level, name)]}", file=sys.stderr,
+                  flush=True)
+    print(f"## Test split: {args.test}, {n} samples ({sum(held)} with held-out families)")
+    print()
+    print(f"| {'noise':12s} | {'method':22s} | {'depth RMSE mm':>13s} | {'MAE mm':>7s} | "
+          f"{'mask IoU':>8s} | {'albedo PSNR':>11s} | {'time s':>7s} |")
+    print("|" + "|".join("-" * (w + 2) for w in (12, 22, 13, 7, 8, 11, 7)) + "|")
+    for (level, method), r in results.items():
+        print(f"| {level:12s} | {method:22s} | {r['depth_rmse_mm']:13.1f} | "
+              f"{r['depth_mae_mm']:7.1f} | {r['mask_iou']:8.3f} | {r['albedo_psnr_db']:11.1f} | "
+              f"{r['time_s']:7.4f} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            [{"noise": k[0], "method": k[1], **v} for k, v in results.items()], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,25 @@
+"""Learned models from transients to depth, albedo and mask (imports torch).
+
+Families (``MODELS``): ``unet`` (:class:`TransientUNet`, time as channels), ``physics``
+(:class:`LCTNet`: learned features -> LCT -> 2-D U-Net) and ``unrolled``
+(:class:`UnrolledLCT`). Every model maps ``(B, T, H, W)`` counts to ``(B, 3, H, W)``:
+depth (m), albedo in [0, 1] and a foreground logit, and carries the
+:class:`ModelGeometry` it was trained for.
+"""
+
+from nlosnet.models.geometry import ModelGeometry
+from nlosnet.models.physics import LCTNet, UnrolledLCT
+from nlosnet.models.unet import TransientUNet, UNet2D
+
+MODELS = {"unet": TransientUNet, "physics": LCTNet, "unrolled": UnrolledLCT}
+
+
+def build_model(family: str, geometry: ModelGeometry | None = None, **kwargs):
+    """A model of one family for a geometry (default: the default capture configuration)."""
+    if family not in MODELS:
+        raise ValueError(f"model: expected one of {sorted(MODELS)}, got {family!r}")
+    return MODELS[family](geometry or ModelGeometry(), **kwargs)
+
+
+__all__ = ["MODELS", "LCTNet", "ModelGeometry", "TransientUNet", "UNet2D", "UnrolledLCT",
+           "build_model"]

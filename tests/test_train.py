@@ -1,0 +1,211 @@
+"""Models and training: shapes, a step lowers the loss, overfitting one batch, exact resume,
+geometry refusal, config errors, DDP with two processes.
+
+Datasets here are tiny (8 x 8 scans, 64 bins) and rendered with the forward model, so the file
+needs no Mitsuba and runs in well under a minute.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from nlosnet.models import MODELS, ModelGeometry, build_model
+
+from conftest import REPO
+
+GEOM = ModelGeometry(wall_size=0.8, n_points=8, n_bins=64, delta_t=0.03, z_min=0.3,
+                     z_max=0.9)
+TINY = {"unet": {"base": 8, "levels": 2}, "physics": {"base": 8, "levels": 2, "planes": 8},
+        "unrolled": {"base": 8, "levels": 2, "planes": 8, "iterations": 2}}
+
+
+def _dataset(path, n, seed):
+    """Rectangles at random depths rendered by the forward model, with ground truth."""
+    from baselines import ThreeBounceOperator, VoxelGrid
+    from nlosnet.capture import Capture
+    from nlosnet.grids import wall_grid
+    from nlosnet.io.nlosnet_h5 import write_dataset
+
+    rng = np.random.default_rng(seed)
+    grid = wall_grid(GEOM.wall_size, GEOM.n_points)
+    c = grid[0, :, 0]
+    zs = np.linspace(0.35, 0.85, 11)
+    vox = VoxelGrid(torch.as_tensor(c), torch.as_tensor(c), torch.as_tensor(zs))
+    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox, GEOM.n_bins,
+                             GEOM.delta_t)
+    clean, depth, mask, albedo, specs = [], [], [], [], []
+    for _ in range(n):
+        rho = np.zeros((11, 8, 8))
+        iz = int(rng.integers(0, 11))
+        y0, x0 = rng.integers(0, 5, 2)
+        h, w = rng.integers(2, 4, 2)
+        a = float(rng.uniform(0.3, 1.0))
+        rho[iz, y0:y0 + h, x0:x0 + w] = a
+        y = op.A(torch.as_tensor(rho)[None])[0].numpy()
+        clean.append(y / max(y.sum(0).mean(), 1e-30) * 1e3)
+        m = rho.max(0) > 0
+        mask.append(m)
+        depth.append(np.where(m, zs[iz], 0.0))
+        albedo.append(np.where(m, a, 0.0))
+        specs.append({"iz": iz})
+    clean = np.stack(clean).astype(np.float32)
+    noisy = np.random.default_rng(seed + 1).poisson(clean).astype(np.float32)
+    tmpl = Capture(transient=clean[0], kind="confocal", sensor_grid_xyz=grid,
+                   delta_t=GEOM.delta_t,
+                   volume_bounds=np.array([[-0.4, -0.4, GEOM.z_min], [0.4, 0.4, GEOM.z_max]]))
+    write_dataset(path, tmpl, noisy, np.stack(depth), np.stack(mask), np.stack(albedo),
+                  seeds=list(range(n)), scene_specs=specs,
+                  extra={"transient_clean": clean})
+    return path
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    d = tmp_path_factory.mktemp("train_data")
+    return _dataset(d / "train.h5", 32, 0), _dataset(d / "val.h5", 8, 100)
+
+
+def _cfg(data, family="unet", **optim):
+    from train.config import load
+
+    tr, va = data
+    over = [f"data.train={tr}", f"data.val={va}", f"model.family={family}",
+            f"model.options={json.dumps(TINY[family])}", "optim.batch_size=8",
+            "optim.epochs=3", "threads=1"]
+    over += [f"optim.{k}={v}" for k, v in optim.items()]
+    return load(None, over)
+
+
+@pytest.mark.parametrize("family", sorted(MODELS))
+def test_models_map_transients_to_maps_and_a_step_lowers_the_loss(family, data):
+    from train.data import DatasetArrays, batches
+    from train.loop import losses
+
+    torch.manual_seed(0)
+    model = build_model(family, GEOM, **TINY[family])
+    cfg = _cfg(data, family)
+    ds = DatasetArrays(data[0])
+    tau, d, a, m = next(batches(ds, cfg, 1, train=True))
+    pred = model(tau)
+    assert pred.shape == (8, 3, 8, 8)
+    assert ((pred[:, 0] >= GEOM.z_min) & (pred[:, 0] <= GEOM.z_max)).all()
+    assert ((pred[:, 1] >= 0) & (pred[:, 1] <= 1)).all()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = float(losses(pred, d, a, m, cfg["loss"]))
+    for _ in range(3):
+        loss = losses(model(tau), d, a, m, cfg["loss"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(losses(model(tau), d, a, m, cfg["loss"])) < before
+    # counts from 1e2 to 1e8 per point: the normalised input makes the output scale-free
+    with torch.no_grad():
+        torch.testing.assert_close(model(tau * 1e5), model(tau), atol=2e-3, rtol=2e-3)
+
+
+def test_a_tiny_model_overfits_one_batch(data):
+    from train.data import DatasetArrays, batches
+    from train.loop import losses, map_metrics
+
+    torch.manual_seed(0)
+    model = build_model("unet", GEOM, **TINY["unet"])
+    cfg = _cfg(data)
+    tau, d, a, m = next(batches(DatasetArrays(data[0]), cfg, 1, train=True))
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(200):
+        loss = losses(model(tau), d, a, m, cfg["loss"])
+        first = first or float(loss)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    mm = map_metrics(model(tau), d, a, m)
+    assert float(loss) < first / 5
+    assert np.sqrt(mm["sq"] / mm["n"]) < 0.03  # depth RMSE under 3 cm on the batch
+    assert mm["inter"] / mm["union"] > 0.6
+
+
+def test_resume_after_an_interruption_gives_the_same_weights(data, tmp_path):
+    from train.loop import train
+
+    cfg = _cfg(data, epochs=3)
+    train(cfg, tmp_path / "full", progress=False)
+    # the "interrupted" run stops after epoch 1 (as a kill after that checkpoint would)
+    short = {**cfg, "optim": {**cfg["optim"], "epochs": 3, "time_budget_min": 1e-9}}
+    train(short, tmp_path / "cut", progress=False)
+    assert json.loads((tmp_path / "cut" / "last.json").read_text())["epoch"] == 1
+    train(cfg, tmp_path / "cut", resume=True, progress=False)
+    a = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    rows = (tmp_path / "cut" / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("epoch,train_loss,val_loss")
+    side = json.loads((tmp_path / "full" / "best.json").read_text())
+    assert side["seed"] == 0 and side["geometry"]["n_points"] == 8
+    assert side["datasets"]["train"]["n"] == 32
+    assert (tmp_path / "full" / "config.yaml").exists()
+
+
+def test_early_stopping_and_config_errors(data, tmp_path):
+    from train.config import TrainConfigError, load
+    from train.loop import train
+
+    cfg = _cfg(data, epochs=30, patience=1, lr=1e-12)  # a learning rate that cannot improve
+    train(cfg, tmp_path / "stop", progress=False)
+    n_rows = len((tmp_path / "stop" / "metrics.csv").read_text().strip().splitlines()) - 1
+    assert n_rows < 30
+    with pytest.raises(TrainConfigError, match="'optim.lrr'"):
+        load(None, ["optim.lrr=1", f"data.train={data[0]}", f"data.val={data[1]}"])
+    with pytest.raises(TrainConfigError, match="'model.family'"):
+        load(None, ["model.family=transformer", f"data.train={data[0]}",
+                    f"data.val={data[1]}"])
+    with pytest.raises(TrainConfigError, match="key.sub=value"):
+        load(None, ["optim.lr"])
+
+
+def test_a_model_refuses_a_capture_of_another_geometry():
+    from nlosnet.capture import Capture
+    from nlosnet.errors import CaptureError
+    from nlosnet.grids import wall_grid
+
+    g = ModelGeometry()
+    ok = Capture(transient=np.zeros((256, 32, 32), np.float32), kind="confocal",
+                 sensor_grid_xyz=wall_grid(1.0, 32), delta_t=0.01)
+    g.check(ok)
+    with pytest.raises(CaptureError, match=r"field 'transient'.*\(T, H, W\) = \(256, 32, 32\)"):
+        g.check(ok.replace(transient=np.zeros((200, 32, 32), np.float32)))
+    with pytest.raises(CaptureError, match="delta_t"):
+        g.check(ok.replace(delta_t=0.012))
+    with pytest.raises(CaptureError, match="sensor_grid_xyz"):
+        g.check(ok.replace(sensor_grid_xyz=wall_grid(2.0, 32)))
+    with pytest.raises(CaptureError, match="confocal"):
+        g.check(Capture(transient=ok.transient, kind="single_laser",
+                        sensor_grid_xyz=ok.sensor_grid_xyz, delta_t=0.01,
+                        laser_grid_xyz=np.zeros((1, 1, 3))))
+
+
+def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path):
+    """torchrun --nproc_per_node 2 (gloo): the two ranks train on alternate batches, rank 0
+    writes the checkpoints, and the sidecar records the world size."""
+    torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
+    if not os.path.exists(torchrun):
+        pytest.skip("torchrun not installed")
+    tr, va = data
+    out = tmp_path / "ddp"
+    cmd = [torchrun, "--nproc_per_node", "2", "--master_port", "29517", "-m", "nlosnet.cli",
+           "-q", "train", f"data.train={tr}", f"data.val={va}",
+           f"model.options={json.dumps(TINY['unet'])}", "optim.batch_size=4",
+           "optim.epochs=2", "threads=1", "--out", str(out), "--no-progress"]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    side = json.loads((out / "last.json").read_text())
+    assert side["world_size"] == 2 and side["epoch"] == 2
+    ck = torch.load(out / "last.pt", weights_only=True)
+    assert all(torch.isfinite(v).all() for v in ck["model"].values())

@@ -1,0 +1,120 @@
+"""Training configs: YAML files merged over :data:`DEFAULT`, with ``key.sub=value`` overrides.
+
+Keys::
+
+    model:  family (unet | physics | unrolled), options (passed to the model)
+    data:   train, val (dataset files), photons ([min, max] per scan point, drawn log-uniformly
+            per sample and epoch from the clean transient; null: use the stored noisy one),
+            background ([min, max], fraction of the budget), flips (random wall-axis flips)
+    optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min
+    loss:   depth, albedo, mask (weights: masked L1 depth, masked L1 albedo, BCE mask)
+    seed, threads
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+DEFAULT = {
+    "model": {"family": "unet", "options": {}},
+    "data": {"train": None, "val": None, "photons": [300.0, 3e4], "background": [0.0, 0.5],
+             "flips": True},
+    "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
+              "time_budget_min": None},
+    "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3},
+    "seed": 0,
+    "threads": None,
+}
+
+
+class TrainConfigError(ValueError):
+    """A config or override that cannot be used; names the key."""
+
+
+def _merge(base: dict, over: dict, path: str = "") -> dict:
+    out = copy.deepcopy(base)
+    for k, v in (over or {}).items():
+        if k not in base:
+            raise TrainConfigError(f"config key '{path}{k}': unknown; expected one of "
+                                   f"{sorted(base)}")
+        if isinstance(base[k], dict) and k != "options":
+            if not isinstance(v, dict):
+                raise TrainConfigError(f"config key '{path}{k}': expected a mapping")
+            out[k] = _merge(base[k], v, f"{path}{k}.")
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def parse_override(text: str) -> dict:
+    """``'optim.lr=3e-4'`` -> ``{'optim': {'lr': 0.0003}}`` (the value parsed as YAML)."""
+    import yaml
+
+    if "=" not in text:
+        raise TrainConfigError(f"override {text!r}: expected key.sub=value")
+    key, value = text.split("=", 1)
+    try:
+        val = yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise TrainConfigError(f"override {text!r}: value is not valid YAML") from None
+    if isinstance(val, str):  # YAML 1.1 reads 1e-3 as text: take numbers as numbers
+        try:
+            val = int(val) if val.strip().lstrip("-").isdigit() else float(val)
+        except ValueError:
+            pass
+    out: dict = {}
+    cur = out
+    parts = key.strip().split(".")
+    for p in parts[:-1]:
+        cur = cur.setdefault(p, {})
+    cur[parts[-1]] = val
+    return out
+
+
+def load(path=None, overrides=()) -> dict:
+    """The resolved config: :data:`DEFAULT` <- file <- overrides, checked."""
+    import yaml
+
+    cfg = copy.deepcopy(DEFAULT)
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise TrainConfigError(f"{p}: no such config file")
+        if p.stat().st_size > 1 << 20:
+            raise TrainConfigError(f"{p}: config larger than 1 MiB")
+        data = yaml.safe_load(p.read_text()) or {}
+        if not isinstance(data, dict):
+            raise TrainConfigError(f"{p}: expected a mapping at the top level")
+        cfg = _merge(cfg, data)
+    for o in overrides:
+        cfg = _merge(cfg, parse_override(o))
+    check(cfg)
+    return cfg
+
+
+def check(cfg: dict) -> None:
+    from nlosnet.models import MODELS
+
+    if cfg["model"]["family"] not in MODELS:
+        raise TrainConfigError(f"config key 'model.family': expected one of {sorted(MODELS)}, "
+                               f"got {cfg['model']['family']!r}")
+    for k in ("train", "val"):
+        if not cfg["data"][k]:
+            raise TrainConfigError(f"config key 'data.{k}': a dataset file is required")
+    o = cfg["optim"]
+    for k in ("lr", "weight_decay", "time_budget_min"):
+        if isinstance(o[k], str):  # 1e-3 in a YAML file is text (YAML 1.1)
+            try:
+                o[k] = float(o[k])
+            except ValueError:
+                raise TrainConfigError(f"config key 'optim.{k}': expected a number, got "
+                                       f"{o[k]!r}") from None
+    for k in ("lr", "batch_size", "epochs", "patience"):
+        if not isinstance(o[k], (int, float)) or o[k] <= 0:
+            raise TrainConfigError(f"config key 'optim.{k}': expected a positive number, got "
+                                   f"{o[k]!r}")
+    ph = cfg["data"]["photons"]
+    if ph is not None and (not isinstance(ph, (list, tuple)) or len(ph) != 2
+                           or not 0 < ph[0] <= ph[1]):
+        raise TrainConfigError("config key 'data.photons': expected [min, max] > 0 or null")

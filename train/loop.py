@@ -1,0 +1,245 @@
+"""The training loop: losses, validation metrics, atomic checkpoints, exact resume, DDP.
+
+A run folder holds ``config.yaml`` (the resolved config), ``metrics.csv`` (one row per epoch),
+``last.pt`` / ``best.pt`` (``torch.save`` of plain tensors and numbers, loadable with
+``weights_only=True``) and ``last.json`` / ``best.json`` sidecars (git hash, geometry,
+datasets, seed, epoch, metrics). Every file is written to a temporary name and renamed.
+Checkpoints are taken at epoch ends; data order and noise come from ``(seed, epoch, batch)``,
+so ``--resume`` after a kill repeats the interrupted epoch exactly as an uninterrupted run
+would. Under ``torchrun`` (``WORLD_SIZE > 1``) the model is wrapped in
+``DistributedDataParallel`` with the gloo backend and each rank takes every N-th batch.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from train.data import DatasetArrays, batches
+
+log = logging.getLogger(__name__)
+METRIC_FIELDS = ("epoch", "train_loss", "val_loss", "val_depth_rmse_m", "val_depth_mae_m",
+                 "val_mask_iou", "val_albedo_psnr_db", "lr", "seconds")
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def save_torch(path: Path, obj) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    _atomic_bytes(path, buf.getvalue())
+
+
+def git_hash() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=10)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict) -> torch.Tensor:
+    """Masked L1 depth + masked L1 albedo + BCE mask (weights from the config)."""
+    m = mask.float()
+    denom = m.sum().clamp_min(1.0)
+    l_depth = ((pred[:, 0] - depth).abs() * m).sum() / denom
+    l_alb = ((pred[:, 1] - albedo).abs() * m).sum() / denom
+    l_mask = F.binary_cross_entropy_with_logits(pred[:, 2], m)
+    return weights["depth"] * l_depth + weights["albedo"] * l_alb + weights["mask"] * l_mask
+
+
+def map_metrics(pred: torch.Tensor, depth, albedo, mask) -> dict:
+    """Depth RMSE / MAE on the true mask (m), mask IoU, albedo PSNR on the true mask (dB)."""
+    m = mask.bool()
+    err = (pred[:, 0] - depth)[m]
+    pm = pred[:, 2] > 0
+    inter, union = (pm & m).sum().item(), (pm | m).sum().item()
+    mse = ((pred[:, 1] - albedo)[m] ** 2).mean().item() if m.any() else float("nan")
+    return {"sq": float((err ** 2).sum()), "abs": float(err.abs().sum()), "n": int(m.sum()),
+            "inter": inter, "union": union, "mse_sum": mse * int(m.sum())}
+
+
+def _finish(acc: dict) -> dict:
+    n = max(acc["n"], 1)
+    return {"val_depth_rmse_m": math.sqrt(acc["sq"] / n), "val_depth_mae_m": acc["abs"] / n,
+            "val_mask_iou": acc["inter"] / max(acc["union"], 1),
+            "val_albedo_psnr_db": 10 * math.log10(1.0 / max(acc["mse_sum"] / n, 1e-12))}
+
+
+def geometry_of(data: DatasetArrays):
+    from nlosnet.models import ModelGeometry
+
+    cap = data.geometry_capture
+    grid = cap.sensor_grid_xyz
+    n = grid.shape[0]
+    spacing = float(grid[0, 1, 0] - grid[0, 0, 0])
+    vb = cap.volume_bounds
+    z0, z1 = (0.3, 1.2) if vb is None else (float(vb[0][2]), float(vb[1][2]))
+    return ModelGeometry(wall_size=spacing * n, n_points=n, n_bins=cap.n_bins,
+                         delta_t=float(cap.delta_t), t_start=float(cap.t_start), z_min=z0,
+                         z_max=z1, kind=cap.kind)
+
+
+def evaluate(model, data: DatasetArrays, cfg: dict) -> tuple[float, dict]:
+    model.eval()
+    acc = {"sq": 0.0, "abs": 0.0, "n": 0, "inter": 0, "union": 0, "mse_sum": 0.0}
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for tau, d, a, m in batches(data, cfg, 0, train=False):
+            pred = model(tau)
+            total += float(losses(pred, d, a, m, cfg["loss"])) * tau.shape[0]
+            count += tau.shape[0]
+            for k, v in map_metrics(pred, d, a, m).items():
+                acc[k] += v
+    model.train()
+    return total / max(count, 1), _finish(acc)
+
+
+def _dist():
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return dist.get_rank(), dist.get_world_size()
+
+
+def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dict:
+    """Train one model; returns the best validation metrics."""
+    import yaml
+    from tqdm import tqdm
+
+    from nlosnet.models import build_model
+
+    rank, world = _dist()
+    out = Path(out)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg["threads"]))
+    seed = int(cfg["seed"])
+    torch.manual_seed(seed)
+    tr_data, va_data = DatasetArrays(cfg["data"]["train"]), DatasetArrays(cfg["data"]["val"])
+    geom = geometry_of(tr_data)
+    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
+    opt = torch.optim.Adam(model.parameters(), lr=float(cfg["optim"]["lr"]),
+                           weight_decay=float(cfg["optim"]["weight_decay"]))
+    epochs = int(cfg["optim"]["epochs"])
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
+    state = {"epoch": 0, "best": math.inf, "bad_epochs": 0, "elapsed": 0.0}
+    rows: list[dict] = []
+    if resume and (out / "last.pt").exists():
+        ck = torch.load(out / "last.pt", weights_only=True, map_location="cpu")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        state = {k: ck["state"][k] for k in state}
+        rows = json.loads(ck["metrics"])
+        log.info("%s: resuming after epoch %d", out, state["epoch"])
+    elif resume:
+        log.info("%s: nothing to resume; starting afresh", out)
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model)
+    if rank == 0:
+        _atomic_bytes(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
+    n_batches = len(tr_data) // int(cfg["optim"]["batch_size"])
+    budget = cfg["optim"]["time_budget_min"]
+    sidecar = {"git": git_hash(), "geometry": geom.to_dict(), "family": cfg["model"]["family"],
+               "options": cfg["model"].get("options", {}), "seed": seed,
+               "datasets": {k: {"path": cfg["data"][k], "n": len(d)} for k, d in
+                            (("train", tr_data), ("val", va_data))},
+               "world_size": world, "torch": torch.__version__}
+    while state["epoch"] < epochs:
+        ep = state["epoch"] + 1
+        t0 = time.perf_counter()
+        bar = tqdm(total=math.ceil(n_batches / world), desc=f"epoch {ep}/{epochs}",
+                   file=sys.stderr, disable=not progress or rank != 0, dynamic_ncols=True)
+        total, count = 0.0, 0
+        for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world):
+            loss = losses(net(tau), d, a, m, cfg["loss"])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.item() * tau.shape[0]
+            count += tau.shape[0]
+            bar.update(1)
+            bar.set_postfix_str(f"loss {total / count:.4f}")
+        bar.close()
+        sched.step()
+        val_loss, metrics = evaluate(model, va_data, cfg)
+        secs = time.perf_counter() - t0
+        state["elapsed"] += secs
+        state["epoch"] = ep
+        row = {"epoch": ep, "train_loss": total / max(count, 1), "val_loss": val_loss,
+               **metrics, "lr": opt.param_groups[0]["lr"], "seconds": secs}
+        rows.append(row)
+        improved = val_loss < state["best"]
+        if improved:
+            state["best"], state["bad_epochs"] = val_loss, 0
+        else:
+            state["bad_epochs"] += 1
+        if rank == 0:
+            log.info("epoch %d: train %.4f val %.4f depth RMSE %.1f mm IoU %.3f (%.1f s)", ep,
+                     row["train_loss"], val_loss, 1000 * metrics["val_depth_rmse_m"],
+                     metrics["val_mask_iou"], secs)
+            ck = {"model": model.state_dict(), "optimizer": opt.state_dict(),
+                  "scheduler": sched.state_dict(), "state": dict(state),
+                  "metrics": json.dumps(rows), "config": json.dumps(cfg),
+                  "geometry": json.dumps(geom.to_dict())}
+            if improved:
+                save_torch(out / "best.pt", ck)
+                _atomic_bytes(out / "best.json", json.dumps(
+                    {**sidecar, "epoch": ep, "metrics": row}, indent=1).encode())
+            save_torch(out / "last.pt", ck)
+            _atomic_bytes(out / "last.json", json.dumps(
+                {**sidecar, "epoch": ep, "metrics": row}, indent=1).encode())
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS)
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: r[k] for k in METRIC_FIELDS})
+            _atomic_bytes(out / "metrics.csv", buf.getvalue().encode())
+        if state["bad_epochs"] >= int(cfg["optim"]["patience"]):
+            log.info("early stop after epoch %d (no improvement for %d epochs)", ep,
+                     state["bad_epochs"])
+            break
+        if budget is not None and state["elapsed"] >= 60 * float(budget):
+            log.info("time budget of %s min reached after epoch %d", budget, ep)
+            break
+    best = min(rows, key=lambda r: r["val_loss"]) if rows else {}
+    return best
+
+
+def load_model(path):
+    """A model from a checkpoint (``best.pt`` / ``last.pt`` or a shipped ``.pt``), in eval
+    mode, with its :class:`~nlosnet.models.ModelGeometry` attached."""
+    from nlosnet.models import ModelGeometry, build_model
+
+    ck = torch.load(path, weights_only=True, map_location="cpu")
+    cfg = json.loads(ck["config"])
+    geom = ModelGeometry.from_dict(json.loads(ck["geometry"]))
+    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
+    model.load_state_dict(ck["model"])
+    return model.eval()

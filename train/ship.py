@@ -1,0 +1,53 @@
+"""Ship a trained model with the package: ``python -m train.ship RUN --name NAME``.
+
+Writes ``nlosnet/zoo/NAME.pt`` (the best checkpoint's weights, config and geometry; no
+optimizer state; loadable with ``torch.load(..., weights_only=True)``) and ``NAME.json``
+(family, geometry, the resolved config, the run's sidecar, its per-epoch metrics and how to
+reproduce it). :func:`nlosnet.zoo.load` reads them back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import torch
+
+from train.loop import _atomic_bytes, save_torch
+
+ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
+
+
+def ship(run, name: str, reproduce: str, test_table: str | None = None) -> Path:
+    run = Path(run)
+    ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
+    slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
+    ZOO.mkdir(parents=True, exist_ok=True)
+    save_torch(ZOO / f"{name}.pt", slim)
+    side = json.loads((run / "best.json").read_text())
+    with open(run / "metrics.csv") as fh:
+        curve = list(csv.DictReader(fh))
+    card = {"name": name, "family": side["family"], "geometry": side["geometry"],
+            "config": json.loads(ck["config"]), "trained": side, "curve": curve,
+            "reproduce": reproduce, "test_table": test_table,
+            "parameters": int(sum(v.numel() for v in ck["model"].values()))}
+    _atomic_bytes(ZOO / f"{name}.json", json.dumps(card, indent=1).encode())
+    return ZOO / f"{name}.pt"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("run")
+    ap.add_argument("--name", required=True)
+    ap.add_argument("--reproduce", required=True, help="the commands that made the run")
+    ap.add_argument("--test-table", help="a file with the held-out table to embed")
+    args = ap.parse_args()
+    table = Path(args.test_table).read_text() if args.test_table else None
+    print(ship(args.run, args.name, args.reproduce, table))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
