@@ -120,7 +120,48 @@ def cmd_demo(args) -> int:
           f"{cap_path}")
     print(f"demo: ground truth -> {out / 'default_scene_gt.h5'}")
     print()
-    return cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=0))
+    status = cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=0))
+    if not args.no_reconstruct:
+        _demo_reconstruct(cap, out, depth, mask)
+    return status
+
+
+def _demo_reconstruct(cap, out: Path, depth, mask) -> None:
+    """LCT and, when one is shipped, the default model on the demo capture."""
+    import numpy as np
+
+    from nlosnet.figures import reconstruction_figure
+    from nlosnet.reconstruct import reconstruct_capture, write_result
+
+    def rmse(d):
+        return 1000 * float(np.sqrt(np.mean((d[mask] - depth[mask]) ** 2)))
+
+    res = reconstruct_capture(cap, "lct")
+    write_result(out / "default_scene_lct.h5", res)
+    reconstruction_figure(out / "default_scene_lct.png", res.volume, res.z, res.depth,
+                          res.albedo, res.mask, cap.sensor_grid_xyz, title="demo: lct")
+    print(f"\ndemo: lct in {res.runtime_s:.3f} s, depth RMSE on the true mask "
+          f"{rmse(res.depth):.1f} mm -> {out / 'default_scene_lct.h5'}")
+    from nlosnet import zoo
+
+    if zoo.DEFAULT not in zoo.available():
+        return
+    import time
+
+    import torch
+
+    from nlosnet.io.recon import write_reconstruction
+
+    model = zoo.load()
+    model.geometry.check(cap)
+    with torch.no_grad():
+        t0 = time.perf_counter()
+        pred = model(cap.to_tensor(batch=True))[0].numpy()
+        dt = time.perf_counter() - t0
+    write_reconstruction(out / "default_scene_model.h5", pred[0], pred[2] > 0, pred[1],
+                         method=f"model:{zoo.DEFAULT}", runtime_s=dt)
+    print(f"demo: model {zoo.DEFAULT} in {dt:.3f} s, depth RMSE on the true mask "
+          f"{rmse(pred[0]):.1f} mm -> {out / 'default_scene_model.h5'}")
 
 
 def _method_options(args) -> dict:
@@ -201,6 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo", help="output folder (default: demo)")
     p.add_argument("--photons", type=float, default=1e4,
                    help="mean expected counts per scan point (default 1e4)")
+    p.add_argument("--no-reconstruct", action="store_true",
+                   help="only render: skip the LCT and model reconstructions")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("reconstruct", help="classical reconstruction of a capture",

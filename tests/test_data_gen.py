@@ -369,3 +369,22 @@ def test_simulate_writes_a_capture_and_its_ground_truth(tmp_path):
     assert cap.transient.sum(0).mean() == pytest.approx(1000, rel=0.05)
     gt = read_reconstruction(tmp_path / "f_gt.h5")
     assert gt["mask"].sum() > 10 and np.allclose(gt["depth"][gt["mask"]], 0.6, atol=1e-4)
+
+
+@sim
+def test_clutter_adds_multipath_returns_and_stays_out_of_the_ground_truth():
+    from data_gen.render import render
+
+    base = {"capture": SMALL["capture"], "objects": [
+        {"shape": "cube", "size": 0.2, "position": [0.0, 0.0, 0.6], "albedo": 0.8,
+         "rotation": [20, 10, 0]}]}
+    plain = render(check_scene(base), seed=0)
+    back = render(check_scene({**base, "clutter": {"back_wall": True}, "max_bounces": 4}),
+                  seed=0)
+    floor = render(check_scene({**base, "clutter": {"floor": True}}), seed=0)
+    dt = SMALL["capture"]["delta_t"]
+    late = int(2 * 1.25 / dt)  # paths the back wall (z = 1.25 m) produces, the cube cannot
+    assert plain["transient"][late:].sum() == 0 < back["transient"][late:].sum()
+    assert floor["transient"].sum() > plain["transient"].sum()
+    for r in (back, floor):  # clutter lies outside the hidden volume: not in the mask
+        np.testing.assert_array_equal(r["mask"], plain["mask"])

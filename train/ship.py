@@ -34,7 +34,31 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None) -> Path:
             "reproduce": reproduce, "test_table": test_table,
             "parameters": int(sum(v.numel() for v in ck["model"].values()))}
     _atomic_bytes(ZOO / f"{name}.json", json.dumps(card, indent=1).encode())
+    _curve_figure(ZOO / f"{name}_curve.png", curve, name)
     return ZOO / f"{name}.pt"
+
+
+def _curve_figure(path: Path, curve: list[dict], name: str) -> None:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [int(r["epoch"]) for r in curve]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(8, 3))
+    a.plot(ep, [float(r["train_loss"]) for r in curve], label="train")
+    a.plot(ep, [float(r["val_loss"]) for r in curve], label="validation")
+    a.set(xlabel="epoch", ylabel="loss", title=f"{name}: loss")
+    a.legend()
+    b.plot(ep, [1000 * float(r["val_depth_rmse_m"]) for r in curve], color="C2")
+    b.set(xlabel="epoch", ylabel="depth RMSE on the mask (mm)", title="validation depth")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    _atomic_bytes(path, buf.getvalue())
 
 
 def main() -> int:
