@@ -209,3 +209,19 @@ def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path):
     assert side["world_size"] == 2 and side["epoch"] == 2
     ck = torch.load(out / "last.pt", weights_only=True)
     assert all(torch.isfinite(v).all() for v in ck["model"].values())
+
+
+def test_the_shipped_model_loads_and_describes_itself():
+    from nlosnet import zoo
+
+    assert zoo.DEFAULT in zoo.available()
+    card = zoo.card()
+    assert card["geometry"]["n_points"] == 32 and card["geometry"]["n_bins"] == 256
+    assert "nlosnet train" in card["reproduce"] and card["test_table"]
+    assert card["parameters"] < 5_000_000
+    model = zoo.load()
+    with torch.no_grad():
+        out = model(torch.poisson(torch.full((2, 256, 32, 32), 0.1)))
+    assert out.shape == (2, 3, 32, 32) and torch.isfinite(out).all()
+    g = model.geometry
+    assert ((out[:, 0] >= g.z_min) & (out[:, 0] <= g.z_max)).all()
