@@ -96,13 +96,13 @@ def test_models_map_transients_to_maps_and_a_step_lowers_the_loss(family, data):
     assert ((pred[:, 0] >= GEOM.z_min) & (pred[:, 0] <= GEOM.z_max)).all()
     assert ((pred[:, 1] >= 0) & (pred[:, 1] <= 1)).all()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    before = float(losses(pred, d, a, m, cfg["loss"]))
+    before = losses(pred, d, a, m, cfg["loss"]).item()
     for _ in range(3):
         loss = losses(model(tau), d, a, m, cfg["loss"])
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(losses(model(tau), d, a, m, cfg["loss"])) < before
+    assert losses(model(tau), d, a, m, cfg["loss"]).item() < before
     # counts from 1e2 to 1e8 per point: the normalised input makes the output scale-free
     with torch.no_grad():
         torch.testing.assert_close(model(tau * 1e5), model(tau), atol=2e-3, rtol=2e-3)
@@ -120,12 +120,12 @@ def test_a_tiny_model_overfits_one_batch(data):
     first = None
     for _ in range(200):
         loss = losses(model(tau), d, a, m, cfg["loss"])
-        first = first or float(loss)
+        first = first or loss.item()
         opt.zero_grad()
         loss.backward()
         opt.step()
     mm = map_metrics(model(tau), d, a, m)
-    assert float(loss) < first / 5
+    assert loss.item() < first / 5
     assert np.sqrt(mm["sq"] / mm["n"]) < 0.03  # depth RMSE under 3 cm on the batch
     assert mm["inter"] / mm["union"] > 0.6
 
