@@ -69,6 +69,7 @@ def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict) -> torch.Tens
 
 def map_metrics(pred: torch.Tensor, depth, albedo, mask) -> dict:
     """Depth RMSE / MAE on the true mask (m), mask IoU, albedo PSNR on the true mask (dB)."""
+    pred = pred.detach()
     m = mask.bool()
     err = (pred[:, 0] - depth)[m]
     pm = pred[:, 2] > 0
