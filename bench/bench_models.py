@@ -59,16 +59,12 @@ class Acc:
 
 
 def noisy(clean: np.ndarray, photons, delta_t: float, rng) -> np.ndarray:
-    import torch
-
-    from baselines.filters import temporal_jitter
+    """The clean transient itself (``photons=None``) or SPAD counts without background."""
+    from data_gen.noise import spad_counts
 
     if photons is None:
         return clean
-    jit = temporal_jitter(torch.as_tensor(clean, dtype=torch.float64)[None], delta_t)[0]
-    jit = jit.clamp_min(0).numpy()
-    lam = jit * (photons / max(jit.reshape(jit.shape[0], -1).sum(0).mean(), 1e-30))
-    return rng.poisson(lam).astype(np.float32)
+    return spad_counts(clean, delta_t, photons=photons, rng=rng)[0]
 
 
 def main() -> int:

@@ -69,12 +69,10 @@ def render_sample(cfg: dict, seed: int, split: str, index: int) -> dict:
 
 
 def _write_part(path: Path, sample: dict) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
+    from nlosnet.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **{k: np.asarray(sample[k]) for k in PART_KEYS})
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _read_part(path: Path, shape: tuple) -> dict | None:

@@ -132,10 +132,9 @@ def build_scene(spec: dict):
 
 def wall_points(cap: dict) -> np.ndarray:
     """``(H, W, 3)`` scan points at pixel centres of the wall (the film's grid)."""
-    n, side = int(cap["n_points"]), float(cap["wall_size"])
-    c = -side / 2 + (np.arange(n) + 0.5) * side / n
-    gy, gx = np.meshgrid(c, c, indexing="ij")
-    return np.stack([gx, gy, np.zeros_like(gx)], -1)
+    from nlosnet.grids import wall_grid
+
+    return wall_grid(float(cap["wall_size"]), int(cap["n_points"]))
 
 
 def laser_falloff(cap: dict, spots: np.ndarray) -> np.ndarray:

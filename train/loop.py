@@ -34,12 +34,10 @@ METRIC_FIELDS = ("epoch", "train_loss", "val_loss", "val_depth_rmse_m", "val_dep
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    from nlosnet.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def save_torch(path: Path, obj) -> None:
@@ -234,13 +232,8 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
 
 
 def load_model(path):
-    """A model from a checkpoint (``best.pt`` / ``last.pt`` or a shipped ``.pt``), in eval
-    mode, with its :class:`~nlosnet.models.ModelGeometry` attached."""
-    from nlosnet.models import ModelGeometry, build_model
+    """A model from a checkpoint (``best.pt`` / ``last.pt``), in eval mode
+    (:func:`nlosnet.models.load_checkpoint`)."""
+    from nlosnet.models import load_checkpoint
 
-    ck = torch.load(path, weights_only=True, map_location="cpu")
-    cfg = json.loads(ck["config"])
-    geom = ModelGeometry.from_dict(json.loads(ck["geometry"]))
-    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
-    model.load_state_dict(ck["model"])
-    return model.eval()
+    return load_checkpoint(path)

@@ -21,5 +21,20 @@ def build_model(family: str, geometry: ModelGeometry | None = None, **kwargs):
     return MODELS[family](geometry or ModelGeometry(), **kwargs)
 
 
+def load_checkpoint(path):
+    """A model from a training checkpoint or a shipped ``.pt`` (``config``, ``geometry`` and
+    ``model`` entries; read with ``weights_only=True``), in eval mode."""
+    import json
+
+    import torch
+
+    ck = torch.load(path, weights_only=True, map_location="cpu")
+    cfg = json.loads(ck["config"])
+    geom = ModelGeometry.from_dict(json.loads(ck["geometry"]))
+    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
+    model.load_state_dict(ck["model"])
+    return model.eval()
+
+
 __all__ = ["MODELS", "LCTNet", "ModelGeometry", "TransientUNet", "UNet2D", "UnrolledLCT",
-           "build_model"]
+           "build_model", "load_checkpoint"]

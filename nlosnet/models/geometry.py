@@ -63,12 +63,11 @@ class ModelGeometry:
             if abs(want - got) > 1e-6 * max(1.0, abs(want)):
                 raise CaptureError(f"this model takes {name} = {want:g} m, got {got:g} m",
                                    file=src, field=name)
-        c = -self.wall_size / 2 + (np.arange(self.n_points) + 0.5) * self.wall_size / \
-            self.n_points
+        from nlosnet.grids import wall_grid
+
+        want = wall_grid(self.wall_size, self.n_points)
         grid = np.asarray(capture.sensor_grid_xyz)
-        gy, gx = np.meshgrid(c, c, indexing="ij")
-        err = max(np.abs(grid[..., 0] - gx).max(), np.abs(grid[..., 1] - gy).max(),
-                  np.abs(grid[..., 2]).max())
+        err = float(np.abs(grid - want).max()) if grid.shape == want.shape else float("inf")
         if err > 1e-3 * self.wall_size / self.n_points:
             raise CaptureError(f"this model takes a {self.wall_size:g} m wall region scanned "
                                f"at {self.n_points}x{self.n_points} pixel centres; the "

@@ -28,16 +28,9 @@ def card(name: str = DEFAULT) -> dict:
 
 def load(name: str = DEFAULT):
     """A shipped model in eval mode (imports torch), with ``.geometry`` to check captures."""
-    import torch
-
-    from nlosnet.models import ModelGeometry, build_model
+    from nlosnet.models import load_checkpoint
 
     path = ZOO / f"{name}.pt"
     if not path.exists():
         raise FileNotFoundError(f"no shipped model {name!r}; available: {available()}")
-    ck = torch.load(path, weights_only=True, map_location="cpu")
-    cfg = json.loads(ck["config"])
-    geom = ModelGeometry.from_dict(json.loads(ck["geometry"]))
-    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
-    model.load_state_dict(ck["model"])
-    return model.eval()
+    return load_checkpoint(path)
