@@ -6,13 +6,15 @@ Run::
         [--model runs/physics/best.pt ...] [--n 100] [--json out.json]
 
 Noise levels: the clean rendered transient (noise-free), and the SPAD model of
-conventions.md at 1e4 and 1e3 photons per scan point (jitter 60 ps, no background),
-re-noised from the clean transient with a fixed seed. Every classical method runs through
-``nlosnet.reconstruct.reconstruct_capture`` with no options (its default mask threshold);
-models run on the same transients. Metrics on the ground-truth mask, pooled over samples:
-depth RMSE and MAE (mm); mask IoU; albedo PSNR (dB) after one least-squares scale per sample
-over the mask (classical albedo is relative; the same fit is applied to the models); time per
-capture (s).
+conventions.md at 1e4, 1e3 and 1e2 photons per scan point (jitter 60 ps, no background) and
+at 1e3 photons with a uniform background as large as the signal (``bg 1``), re-noised from
+the clean transient with a fixed seed (``--levels`` picks a subset). Every classical method
+runs through ``nlosnet.reconstruct.reconstruct_capture`` with no options (its default mask
+threshold); models run on the same transients. Metrics on the ground-truth mask, pooled over
+samples: depth RMSE and MAE (mm); mask IoU; albedo PSNR (dB) after one least-squares scale
+per sample over the mask (classical albedo is relative; the same fit is applied to the
+models); time per capture (s). With models and classical methods, a second table gives each
+model's depth RMSE over the best classical method's at each level.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-LEVELS = {"noise-free": None, "1e4 photons": 1e4, "1e3 photons": 1e3}
+LEVELS = {"noise-free": (None, 0.0), "1e4 photons": (1e4, 0.0), "1e3 photons": (1e3, 0.0),
+          "1e2 photons": (1e2, 0.0), "1e3 + bg 1": (1e3, 1.0)}
 CLASSICAL = ("bp", "fbp", "pf", "rsd", "lct", "fk")
 
 
@@ -58,13 +61,14 @@ class Acc:
                 "time_s": float(np.median(self.times))}
 
 
-def noisy(clean: np.ndarray, photons, delta_t: float, rng) -> np.ndarray:
-    """The clean transient itself (``photons=None``) or SPAD counts without background."""
+def noisy(clean: np.ndarray, level: tuple, delta_t: float, rng) -> np.ndarray:
+    """The clean transient itself (``photons=None``) or SPAD counts."""
     from data_gen.noise import spad_counts
 
+    photons, background = level
     if photons is None:
         return clean
-    return spad_counts(clean, delta_t, photons=photons, rng=rng)[0]
+    return spad_counts(clean, delta_t, photons=photons, background=background, rng=rng)[0]
 
 
 def main() -> int:
@@ -74,6 +78,8 @@ def main() -> int:
     ap.add_argument("--model", action="append", default=[], help="checkpoint (.pt); repeat")
     ap.add_argument("--n", type=int, default=100, help="test samples (default 100)")
     ap.add_argument("--methods", nargs="*", default=list(CLASSICAL))
+    ap.add_argument("--levels", nargs="*", default=list(LEVELS), choices=list(LEVELS),
+                    metavar="LEVEL", help=f"noise levels (default all: {', '.join(LEVELS)})")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="write the table as JSON")
     args = ap.parse_args()
@@ -81,8 +87,8 @@ def main() -> int:
     import torch
 
     from nlosnet.io.nlosnet_h5 import DatasetFile
+    from nlosnet.models import load_checkpoint
     from nlosnet.reconstruct import reconstruct_capture
-    from train.loop import load_model
 
     torch.set_num_threads(2)
     with DatasetFile(args.test) as ds:
@@ -93,11 +99,12 @@ def main() -> int:
         gt_d, gt_m, gt_a = h5["depth"][:n], h5["mask"][:n], h5["albedo"][:n]
         specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
     held = [any(o["shape"] in ("digit", "mesh") for o in s["objects"]) for s in specs]
-    models = {Path(p).parent.name + "/" + Path(p).name: load_model(p) for p in args.model}
+    models = {Path(p).parent.name + "/" + Path(p).name: load_checkpoint(p) for p in args.model}
     results = {}
-    for level, photons in LEVELS.items():
-        rng = np.random.default_rng([args.seed, int(photons or 0)])
-        taus = [noisy(clean[i], photons, tmpl.delta_t, rng) for i in range(n)]
+    for level in args.levels:
+        photons, background = LEVELS[level]
+        rng = np.random.default_rng([args.seed, int(photons or 0), int(1000 * background)])
+        taus = [noisy(clean[i], LEVELS[level], tmpl.delta_t, rng) for i in range(n)]
         for method in args.methods:
             acc = Acc()
             for i in range(n):
@@ -128,6 +135,24 @@ def main() -> int:
         print(f"| {level:12s} | {method:22s} | {r['depth_rmse_mm']:13.1f} | "
               f"{r['depth_mae_mm']:7.1f} | {r['mask_iou']:8.3f} | {r['albedo_psnr_db']:11.1f} | "
               f"{r['time_s']:7.4f} |")
+    if models and args.methods:
+        print()
+        print("## Each model against the best classical method per noise level")
+        print()
+        print(f"| {'noise':12s} | {'model':22s} | {'best classical':14s} | "
+              f"{'RMSE ratio':>10s} | {'IoU (best cl.)':>14s} | {'PSNR (best cl.)':>15s} |")
+        print("|" + "|".join("-" * (w + 2) for w in (12, 22, 14, 10, 14, 15)) + "|")
+        for level in args.levels:
+            cl = {m: results[(level, m)] for m in args.methods}
+            best = min(cl, key=lambda m: cl[m]["depth_rmse_mm"])
+            iou = max(r["mask_iou"] for r in cl.values())
+            psnr = max(r["albedo_psnr_db"] for r in cl.values())
+            for name in models:
+                r = results[(level, name)]
+                ratio = r["depth_rmse_mm"] / cl[best]["depth_rmse_mm"]
+                print(f"| {level:12s} | {name:22s} | {best:14s} | {ratio:10.2f} | "
+                      f"{r['mask_iou']:5.3f} ({iou:5.3f}) | {r['albedo_psnr_db']:5.1f} "
+                      f"({psnr:5.1f})    |")
     if args.json:
         Path(args.json).write_text(json.dumps(
             [{"noise": k[0], "method": k[1], **v} for k, v in results.items()], indent=1))

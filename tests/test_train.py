@@ -108,6 +108,69 @@ def test_models_map_transients_to_maps_and_a_step_lowers_the_loss(family, data):
         torch.testing.assert_close(model(tau * 1e5), model(tau), atol=2e-3, rtol=2e-3)
 
 
+@pytest.mark.parametrize("options", [
+    {"encoder": "mlp"}, {"encoder": "spatial", "falloff": True}, {"encoder": "conv"},
+    {"depth_bins": 8}, {"depth_bins": 8, "encoder": "spatial"}])
+def test_unet_options_give_maps_in_range_and_learn(options, data):
+    from train.data import DatasetArrays, batches
+    from train.loop import losses
+
+    torch.manual_seed(0)
+    model = build_model("unet", GEOM, **TINY["unet"], **options)
+    cfg = _cfg(data)
+    tau, d, a, m = next(batches(DatasetArrays(data[0]), cfg, 1, train=True))
+    pred = model(tau)
+    assert pred.shape == (8, 3, 8, 8) and torch.isfinite(pred).all()
+    assert ((pred[:, 0] >= GEOM.z_min) & (pred[:, 0] <= GEOM.z_max)).all()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = losses(pred, d, a, m, cfg["loss"]).item()
+    for _ in range(3):
+        loss = losses(model(tau), d, a, m, cfg["loss"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert losses(model(tau), d, a, m, cfg["loss"]).item() < before
+    with pytest.raises(ValueError, match="encoder"):
+        build_model("unet", GEOM, encoder="transformer")
+
+
+def test_depth_norms_and_a_soft_argmax_head():
+    from nlosnet.models.unet import MapsHead
+    from train.loop import losses
+
+    depth = torch.full((1, 4, 4), 0.5)
+    mask = torch.zeros(1, 4, 4, dtype=torch.bool)
+    mask[0, :2] = True
+    pred = torch.zeros(1, 3, 4, 4)
+    pred[:, 0] = 0.5
+    pred[0, 0, 0] = 0.9  # 4 of the 8 masked pixels off by 0.4 m
+    w = {"depth": 1.0, "albedo": 0.0, "mask": 0.0, "huber_m": 0.05}
+    assert losses(pred, depth, depth, mask, {**w, "depth_norm": "l1"}).item() == \
+        pytest.approx(0.2, abs=1e-6)
+    assert losses(pred, depth, depth, mask, {**w, "depth_norm": "rmse"}).item() == \
+        pytest.approx((0.16 / 2) ** 0.5, abs=1e-6)
+    assert losses(pred, depth, depth, mask, {**w, "depth_norm": "huber"}).item() == \
+        pytest.approx(0.05 * (0.4 - 0.025) / 2, abs=1e-6)
+    with pytest.raises(ValueError, match="depth_norm"):
+        losses(pred, depth, depth, mask, {**w, "depth_norm": "l3"})
+    head = MapsHead(0.3, 0.9, depth_bins=6)  # slab centres 0.35, 0.45, ... 0.85
+    raw = torch.zeros(1, 8, 1, 1)
+    raw[0, 2] = 50.0  # all the weight on the third slab
+    assert head(raw)[0, 0].item() == pytest.approx(0.55, abs=1e-6)
+    assert head(torch.zeros(1, 8, 1, 1))[0, 0].item() == pytest.approx(0.6, abs=1e-6)
+
+
+def test_photon_resampling_does_not_depend_on_the_thread_count(data):
+    from train.data import DatasetArrays, batches
+
+    ds = DatasetArrays(data[0])
+    one = [b[0] for b in batches(ds, _cfg(data), 2, train=True)]
+    two = [b[0] for b in batches(ds, {**_cfg(data), "threads": 2}, 2, train=True)]
+    assert all(torch.equal(x, y) for x, y in zip(one, two, strict=True))
+    assert not torch.equal(one[0], next(batches(ds, _cfg(data), 3, train=True))[0])
+    assert (one[0] >= 0).all() and torch.equal(one[0], one[0].round())
+
+
 def test_a_tiny_model_overfits_one_batch(data):
     from train.data import DatasetArrays, batches
     from train.loop import losses, map_metrics
@@ -211,17 +274,19 @@ def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path):
     assert all(torch.isfinite(v).all() for v in ck["model"].values())
 
 
-def test_the_shipped_model_loads_and_describes_itself():
+def test_the_shipped_models_load_and_describe_themselves():
     from nlosnet import zoo
 
-    assert zoo.DEFAULT in zoo.available()
-    card = zoo.card()
-    assert card["geometry"]["n_points"] == 32 and card["geometry"]["n_bins"] == 256
-    assert "nlosnet train" in card["reproduce"] and card["test_table"]
-    assert card["parameters"] < 5_000_000
-    model = zoo.load()
-    with torch.no_grad():
-        out = model(torch.poisson(torch.full((2, 256, 32, 32), 0.1)))
-    assert out.shape == (2, 3, 32, 32) and torch.isfinite(out).all()
-    g = model.geometry
-    assert ((out[:, 0] >= g.z_min) & (out[:, 0] <= g.z_max)).all()
+    assert zoo.DEFAULT in zoo.available() and len(zoo.available()) >= 2
+    for name in zoo.available():
+        card = zoo.card(name)
+        assert card["geometry"]["n_points"] == 32 and card["geometry"]["n_bins"] == 256
+        assert "nlosnet train" in card["reproduce"] and card["test_table"]
+        assert card["parameters"] < 5_000_000
+        model = zoo.load(name)
+        assert model.family == card["family"]
+        with torch.no_grad():
+            out = model(torch.poisson(torch.full((2, 256, 32, 32), 0.1)))
+        assert out.shape == (2, 3, 32, 32) and torch.isfinite(out).all()
+        g = model.geometry
+        assert ((out[:, 0] >= g.z_min) & (out[:, 0] <= g.z_max)).all()

@@ -7,7 +7,9 @@ Keys::
             per sample and epoch from the clean transient; null: use the stored noisy one),
             background ([min, max], fraction of the budget), flips (random wall-axis flips)
     optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min
-    loss:   depth, albedo, mask (weights: masked L1 depth, masked L1 albedo, BCE mask)
+    loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
+            depth_norm (l1 | rmse | huber: the masked depth penalty; rmse is the metric the
+            bars are stated in, l1 favours the MAE), huber_m (the Huber transition, m)
     seed, threads
 """
 
@@ -18,11 +20,11 @@ from pathlib import Path
 
 DEFAULT = {
     "model": {"family": "unet", "options": {}},
-    "data": {"train": None, "val": None, "photons": [300.0, 3e4], "background": [0.0, 0.5],
+    "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
              "flips": True},
     "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
               "time_budget_min": None},
-    "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3},
+    "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3, "depth_norm": "l1", "huber_m": 0.05},
     "seed": 0,
     "threads": None,
 }

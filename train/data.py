@@ -1,8 +1,9 @@
 """Training data from nlosnet dataset files, with augmentation that respects the physics.
 
-- Photon-budget resampling: the clean transient is blurred by the detector jitter, scaled to
-  a budget drawn log-uniformly per sample, given a constant background and Poisson-sampled
-  (the SPAD model of conventions.md).
+- Photon-budget resampling: the clean transient is blurred by the detector jitter (once, at
+  load), scaled to a budget drawn log-uniformly per sample, given a constant background and
+  Poisson-sampled (the SPAD model of conventions.md). The Poisson draws, the costliest part of
+  a training step on a CPU, run on a small thread pool, one generator per item.
 - Flips of the wall axes: a confocal scan of a wall centred at the origin is symmetric under
   x -> -x and y -> -y; transient and ground-truth maps flip together.
 
@@ -17,11 +18,14 @@ import math
 import numpy as np
 import torch
 
+JITTER_FWHM = 0.018  # m of path (60 ps), conventions.md
+
 
 class DatasetArrays:
-    """A dataset file loaded into memory: clean and noisy transients and ground truth."""
+    """A dataset file loaded into memory: noisy transients, the clean ones blurred by the
+    detector jitter (``clean``: ready for :func:`spad_resample`) and ground truth."""
 
-    def __init__(self, path):
+    def __init__(self, path, jitter_fwhm: float = JITTER_FWHM):
         import h5py
 
         from nlosnet.io.nlosnet_h5 import DatasetFile
@@ -36,6 +40,14 @@ class DatasetArrays:
             self.depth = torch.from_numpy(h5["depth"][()].astype(np.float32))
             self.albedo = torch.from_numpy(h5["albedo"][()].astype(np.float32))
             self.mask = torch.from_numpy(h5["mask"][()].astype(bool))
+        self.delta_t = float(self.geometry_capture.delta_t)
+        if self.clean is not None:
+            from baselines.filters import temporal_jitter
+
+            for i in range(0, len(self.clean), 64):  # in place, in chunks: bounded memory
+                c = self.clean[i:i + 64]
+                c.copy_(temporal_jitter(c, self.delta_t, jitter_fwhm).clamp_min(0))
+            self.per_point = self.clean.flatten(2).sum(1).mean(1).clamp_min(1e-30)
         self.path = str(path)
 
     def __len__(self) -> int:
@@ -47,21 +59,31 @@ def _generator(*key: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-def spad_resample(clean: torch.Tensor, delta_t: float, photons, background,
-                  gen: torch.Generator, jitter_fwhm: float = 0.018) -> torch.Tensor:
-    """Counts for a batch of clean transients ``(B, T, H, W)``; one budget per item."""
-    from baselines.filters import temporal_jitter
+def _poisson(lam: torch.Tensor, gens: list, threads: int) -> torch.Tensor:
+    """One Poisson draw per element, item ``i`` from ``gens[i]`` (so the result does not
+    depend on ``threads``)."""
+    if threads <= 1 or lam.shape[0] == 1:
+        return torch.stack([torch.poisson(x, generator=g) for x, g in zip(lam, gens,
+                                                                           strict=True)])
+    from concurrent.futures import ThreadPoolExecutor
 
-    b, t = clean.shape[:2]
-    jit = temporal_jitter(clean, delta_t, jitter_fwhm).clamp_min(0)
+    with ThreadPoolExecutor(threads) as pool:  # torch.poisson releases the GIL
+        return torch.stack(list(pool.map(lambda a: torch.poisson(a[0], generator=a[1]),
+                                         zip(lam, gens, strict=True))))
+
+
+def spad_resample(jittered: torch.Tensor, per_point: torch.Tensor, photons, background,
+                  gen: torch.Generator, item_gens: list, threads: int = 1) -> torch.Tensor:
+    """Counts for a batch of jitter-blurred clean transients ``(B, T, H, W)`` with their mean
+    counts per scan point ``per_point (B,)``; one photon budget and background per item."""
+    b, t = jittered.shape[:2]
     lo, hi = math.log(photons[0]), math.log(photons[1])
     u = torch.rand(b, generator=gen, dtype=torch.float64)
-    ph = torch.exp(lo + (hi - lo) * u).to(clean.dtype)
+    ph = torch.exp(lo + (hi - lo) * u).to(jittered.dtype)
     bg = background[0] + (background[1] - background[0]) * torch.rand(
-        b, generator=gen, dtype=torch.float64).to(clean.dtype)
-    per_point = jit.flatten(2).sum(1).mean(1).clamp_min(1e-30)
-    lam = jit * (ph / per_point).view(b, 1, 1, 1) + (bg * ph / t).view(b, 1, 1, 1)
-    return torch.poisson(lam, generator=gen)
+        b, generator=gen, dtype=torch.float64).to(jittered.dtype)
+    lam = jittered * (ph / per_point).view(b, 1, 1, 1) + (bg * ph / t).view(b, 1, 1, 1)
+    return _poisson(lam, item_gens, threads)
 
 
 def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: int = 0,
@@ -75,15 +97,17 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
     else:
         order = np.arange(n)
     n_b = math.ceil(n / bs) if not train else n // bs // world * world  # equal per rank
-    dt = float(data.geometry_capture.delta_t)
     photons = cfg["data"]["photons"]
+    threads = max(1, int(cfg.get("threads") or torch.get_num_threads()))
     for j in range(n_b):
         if j % world != rank:
             continue
         idx = torch.as_tensor(order[j * bs:(j + 1) * bs])
         gen = _generator(seed, epoch, j, 1 if train else 2)
         if train and photons is not None and data.clean is not None:
-            tau = spad_resample(data.clean[idx], dt, photons, cfg["data"]["background"], gen)
+            item_gens = [_generator(seed, epoch, j, 3, k) for k in range(len(idx))]
+            tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
+                                cfg["data"]["background"], gen, item_gens, threads)
         else:
             tau = data.noisy[idx]
         d, a, m = data.depth[idx], data.albedo[idx], data.mask[idx]

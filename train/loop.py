@@ -56,10 +56,23 @@ def git_hash() -> str | None:
 
 
 def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict) -> torch.Tensor:
-    """Masked L1 depth + masked L1 albedo + BCE mask (weights from the config)."""
+    """Masked depth (L1, RMSE or Huber, in m) + masked L1 albedo + BCE mask (weights and the
+    depth norm from the config's ``loss`` section)."""
     m = mask.float()
     denom = m.sum().clamp_min(1.0)
-    l_depth = ((pred[:, 0] - depth).abs() * m).sum() / denom
+    err = pred[:, 0] - depth
+    norm = weights.get("depth_norm", "l1")
+    if norm == "l1":
+        pen = err.abs()
+    elif norm == "rmse":  # root of the masked mean square: in m like L1, the bars' metric
+        pen = err ** 2
+    elif norm == "huber":
+        pen = F.huber_loss(pred[:, 0], depth, reduction="none", delta=float(weights["huber_m"]))
+    else:
+        raise ValueError(f"loss.depth_norm: expected l1, rmse or huber, got {norm!r}")
+    l_depth = (pen * m).sum() / denom
+    if norm == "rmse":
+        l_depth = (l_depth + 1e-12).sqrt()
     l_alb = ((pred[:, 1] - albedo).abs() * m).sum() / denom
     l_mask = F.binary_cross_entropy_with_logits(pred[:, 2], m)
     return weights["depth"] * l_depth + weights["albedo"] * l_alb + weights["mask"] * l_mask

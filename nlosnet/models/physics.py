@@ -1,106 +1,189 @@
 """Physics-informed models built on the differentiable layers of :mod:`baselines`.
 
-- :class:`LCTNet`: learned 3-D features of the transient -> the light-cone transform
+- :class:`LCTNet`: learned temporal features of the transient -> the light-cone transform
   (:class:`baselines.lct.LCT`, per feature channel) -> depth planes as channels -> a 2-D
-  U-Net (the learned feature embedding of Chen et al., ACM TOG 39(6), 2020).
+  U-Net (the learned feature embedding of Chen et al., "Learned feature embeddings for
+  non-line-of-sight imaging and recognition", ACM TOG 39(6), 2020).
 - :class:`UnrolledLCT`: ``K`` iterations that alternate a data-consistency gradient step
   with the light-cone forward model and its exact adjoint (``LCT.A``, ``LCT.A_adjoint``) and a
-  small learned regulariser on the volume (depth planes as channels), then a 2-D U-Net.
+  small learned regulariser on the volume (depth planes as channels), then a 2-D U-Net
+  (proximal-gradient unrolling, Gregor & LeCun, ICML 2010; the LCT model of O'Toole et al.,
+  Nature 555, 2018).
+
+Both bin time by ``time_binning`` before the LCT (its FFTs are the cost of a step on a CPU)
+and feed the U-Net the transient's own per-point features (:class:`TemporalEncoder`) next
+to the volume.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from nlosnet.models.geometry import ModelGeometry
 from nlosnet.models.normalise import normalise_counts
-from nlosnet.models.unet import MapsHead, UNet2D
+from nlosnet.models.unet import MapsHead, TemporalEncoder, UNet2D
 
 
-def _scan(g: ModelGeometry):
+def _binned_lct(g: ModelGeometry, binning: int, planes: int, **kwargs):
+    """An LCT layer on the geometry's scan with ``binning`` bins merged, ``planes`` depths."""
     from baselines.geometry import Scan
-
-    return Scan.confocal_wall(g.wall_size, g.n_points, g.n_bins, g.delta_t, g.t_start)
-
-
-def _planes(g: ModelGeometry, n: int) -> torch.Tensor:
+    from baselines.lct import LCT
     from baselines.methods import plane_centres
 
-    return plane_centres((g.z_min, g.z_max), n)
+    if g.n_bins % binning:
+        raise ValueError(f"time_binning: {binning} does not divide n_bins = {g.n_bins}")
+    scan = Scan.confocal_wall(g.wall_size, g.n_points, g.n_bins // binning,
+                              g.delta_t * binning, g.t_start)
+    return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes),
+               oversample=1.0, **kwargs)
+
+
+def _bin_time(x: torch.Tensor, binning: int) -> torch.Tensor:
+    if binning == 1:
+        return x
+    b, t, h, w = x.shape
+    return x.reshape(b, t // binning, binning, h, w).sum(2)
+
+
+def _unit_max(v: torch.Tensor) -> torch.Tensor:
+    b = v.shape[0]
+    return v / v.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, *([1] * (v.ndim - 1)))
+
+
+def _add_evidence(raw: torch.Tensor, vol: torch.Tensor, weight) -> torch.Tensor:
+    """Add ``weight[k] * |vol[:, k]|`` to the first ``K`` (depth-slab) logits of ``raw``."""
+    if weight is None:
+        return raw
+    k = weight.numel()
+    return torch.cat([raw[:, :k] + weight.view(1, k, 1, 1) * vol.abs(), raw[:, k:]], 1)
+
+
+class TemporalFeatures(nn.Module):
+    """Learned features of each point's time profile: ``(B, T, H, W) -> (B, F, T, H, W)``.
+
+    A 3-D convolution with kernels of extent 1 across the wall (``taps`` along time,
+    ``hidden`` channels, SiLU) and a pointwise mix to ``features`` channels, written as
+    shifted sums: on a CPU this is an order of magnitude faster to train than ``Conv3d`` with
+    one input channel, and it exports to ONNX as plain arithmetic.
+    """
+
+    def __init__(self, features: int = 1, hidden: int = 4, taps: int = 5):
+        super().__init__()
+        self.taps = int(taps)
+        self.k = nn.Parameter(torch.randn(hidden, taps) / taps ** 0.5)
+        self.b = nn.Parameter(torch.zeros(hidden))
+        self.mix = nn.Parameter(torch.randn(features, hidden) / hidden ** 0.5)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        t = x.shape[1]
+        r = self.taps // 2
+        xp = F.pad(x, (0, 0, 0, 0, r, self.taps - 1 - r))
+        shifted = torch.stack([xp[:, j:j + t] for j in range(self.taps)], 1)  # (B, K, T, H, W)
+        h = F.silu(torch.einsum("ck,bkthw->bcthw", self.k, shifted)
+                   + self.b.view(1, -1, 1, 1, 1))
+        return torch.einsum("fc,bcthw->bfthw", self.mix, h)
 
 
 class LCTNet(nn.Module):
-    """Learned features -> LCT -> 2-D U-Net.
+    """Learned temporal features -> LCT -> depth planes as channels -> 2-D U-Net.
 
-    ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``.
+    ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``. The U-Net sees the LCT volumes of the
+    normalised transient and of ``features`` learned feature channels (each scaled to a unit
+    maximum), plus the transient's per-point features. Depth is a soft argmax over the LCT's
+    depth planes (:class:`~nlosnet.models.unet.MapsHead` with ``depth_bins = planes``), and
+    with ``evidence`` each plane's logit also gets the LCT volume of the transient at that
+    plane times a learned weight: the classical answer is one shortcut away.
     """
 
     family = "physics"
 
-    def __init__(self, geometry: ModelGeometry, features: int = 2, planes: int = 32,
-                 base: int = 16, levels: int = 3, snr: float = 10.0):
+    def __init__(self, geometry: ModelGeometry, features: int = 1, planes: int = 32,
+                 base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
+                 evidence: bool = True):
         super().__init__()
-        from baselines.lct import LCT
-
         self.geometry, self.features = geometry, int(features)
-        # learned temporal features per scan point (3-D kernels of extent 1 across the wall:
-        # lateral mixing is the LCT's job, and full 3x3 kernels cost 9x more here)
-        self.embed = nn.Sequential(nn.Conv3d(1, 4, (9, 1, 1), padding=(4, 0, 0)), nn.SiLU(),
-                                   nn.Conv3d(4, features, (9, 1, 1), padding=(4, 0, 0)))
-        self.lct = LCT(_scan(geometry), (geometry.z_min, geometry.z_max),
-                       z=_planes(geometry, planes), snr=snr, oversample=1.0)
-        self.net = UNet2D(features * planes + 2, 3, base, levels)
-        self.head = MapsHead(geometry.z_min, geometry.z_max)
+        self.binning = int(time_binning)
+        self.embed = TemporalFeatures(features)
+        self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
+        self.encode = TemporalEncoder(geometry.n_bins, base * 2)
+        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
+        self.net = UNet2D((features + 1) * planes + base * 2, self.head.channels, base, levels)
+        self.ev_w = nn.Parameter(torch.zeros(planes)) if evidence else None
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b, t, h, w = tau.shape
         x = normalise_counts(tau)
-        f = self.embed(x[:, None])  # (B, F, T, H, W)
-        vol = self.lct(f.reshape(b * self.features, t, h, w))  # (B F, Z, H, W)
-        vol = vol.reshape(b, -1, h, w)
-        scale = vol.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, 1, 1, 1)
-        vol = vol / scale
-        raw = self.lct(x)  # the plain LCT of the normalised data, as two summary maps
-        raw = raw / raw.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, 1, 1, 1)
-        summary = torch.stack([raw.amax(1), raw.mean(1)], 1)
-        return self.head(self.net(torch.cat([vol, summary], 1)))
+        xb = _bin_time(x, self.binning) / self.binning
+        f = torch.cat([xb[:, None], self.embed(xb)], 1)  # (B, F + 1, T', H, W)
+        vol = self.lct(f.reshape(b * (self.features + 1), -1, h, w))
+        vol = _unit_max(vol.reshape(b, self.features + 1, -1, h, w))
+        raw = self.net(torch.cat([vol.reshape(b, -1, h, w), self.encode(x)], 1))
+        return self.head(_add_evidence(raw, vol[:, 0], self.ev_w))
 
 
 class UnrolledLCT(nn.Module):
     """Unrolled proximal-gradient reconstruction with the light-cone model.
 
-    ``x_{k+1} = x_k - eta_k A^T (A x_k - y) + R_k(x_k)``, ``y`` the transient's window scaled
-    to a unit mean, ``x_0 = A^T y``; ``R_k`` a two-layer convolution over depth planes as
-    channels. ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``.
+    ``x_0`` is the Wiener LCT of ``y`` (the binned transient window of the normalised data)
+    scaled to fit ``A x_0 ~ y``; then ``x_{k+1} = x_k - (eta_k / L) A^T (A x_k - y) +
+    R_k(x_k)`` with ``L`` the largest eigenvalue of ``A^T A`` (power iteration, at build
+    time), ``eta_k`` learned (initially 1) and ``R_k`` a two-layer convolution over depth
+    planes as channels; then a 2-D U-Net on the volume and the transient's per-point
+    features, with depth a soft argmax over the planes (and, with ``evidence``, the final
+    volume added to the plane logits with learned weights, as in :class:`LCTNet`).
+    ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``.
     """
 
     family = "unrolled"
 
-    def __init__(self, geometry: ModelGeometry, iterations: int = 2, planes: int = 32,
-                 base: int = 16, levels: int = 3):
+    def __init__(self, geometry: ModelGeometry, iterations: int = 3, planes: int = 32,
+                 base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
+                 evidence: bool = True):
         super().__init__()
-        from baselines.lct import LCT
-
         self.geometry = geometry
-        self.lct = LCT(_scan(geometry), (geometry.z_min, geometry.z_max),
-                       z=_planes(geometry, planes), method="bp", oversample=1.0)
-        self.eta = nn.Parameter(torch.full((iterations,), 0.5))
+        self.binning = int(time_binning)
+        self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
+        lip = torch.tensor(self._lipschitz(planes), dtype=torch.float32)
+        self.register_buffer("lipschitz", lip, persistent=False)
+        self.eta = nn.Parameter(torch.ones(iterations))
         self.reg = nn.ModuleList([nn.Sequential(nn.Conv2d(planes, planes, 3, padding=1),
                                                 nn.SiLU(),
                                                 nn.Conv2d(planes, planes, 3, padding=1))
                                   for _ in range(iterations)])
-        self.net = UNet2D(planes, 3, base, levels)
-        self.head = MapsHead(geometry.z_min, geometry.z_max)
+        for r in self.reg:  # start as the plain gradient iteration
+            nn.init.zeros_(r[2].weight)
+            nn.init.zeros_(r[2].bias)
+        self.encode = TemporalEncoder(geometry.n_bins, base * 2)
+        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
+        self.net = UNet2D(planes + base * 2, self.head.channels, base, levels)
+        self.ev_w = nn.Parameter(torch.zeros(planes)) if evidence else None
+
+    def _lipschitz(self, planes: int, iters: int = 30) -> float:
+        h, w = self.lct.hw
+        v = torch.randn(1, planes, h, w, generator=torch.Generator().manual_seed(0),
+                        dtype=torch.float64)
+        lam = 1.0
+        with torch.no_grad():
+            for _ in range(iters):
+                u = self.lct.A_adjoint(self.lct.A(v))
+                lam = float(u.norm())
+                v = u / lam
+        return lam
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b = tau.shape[0]
-        y = tau[:, self.lct.k0:self.lct.k1].clamp_min(0)
-        y = y / y.flatten(1).mean(1).clamp_min(1e-12).view(b, 1, 1, 1)
-        x = self.lct.A_adjoint(y)
-        norm = x.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, 1, 1, 1)
-        x, y = x / norm, y / norm  # the same scale for both sides of A x = y
+        x_norm = normalise_counts(tau)
+        xb = _bin_time(x_norm, self.binning) / self.binning
+        y = xb[:, self.lct.k0:self.lct.k1]
+        x = self.lct(xb)
+        ax = self.lct.A(x)
+        s = (ax * y).flatten(1).sum(1) / (ax * ax).flatten(1).sum(1).clamp_min(1e-12)
+        x = x * s.view(b, 1, 1, 1)
         for eta, reg in zip(self.eta, self.reg, strict=True):
-            x = x - eta * self.lct.A_adjoint(self.lct.A(x) - y)
+            x = x - (eta / self.lipschitz) * self.lct.A_adjoint(self.lct.A(x) - y)
             x = x + reg(x)
-        return self.head(self.net(x))
+        x = _unit_max(x)
+        raw = self.net(torch.cat([x, self.encode(x_norm)], 1))
+        return self.head(_add_evidence(raw, x, self.ev_w))

@@ -46,34 +46,147 @@ class UNet2D(nn.Module):
 
 
 class MapsHead(nn.Module):
-    """Raw ``(B, 3, H, W)`` -> depth in ``[z_min, z_max]``, albedo in [0, 1], mask logit."""
+    """Raw ``(B, 2 + D, H, W)`` -> depth in ``[z_min, z_max]``, albedo in [0, 1], mask logit.
 
-    def __init__(self, z_min: float, z_max: float):
+    ``depth_bins = 0`` (``D = 1``): depth is a sigmoid of one channel, scaled to the range.
+    ``depth_bins = K`` (``D = K``): ``K`` logits over equal depth slabs; depth is the
+    softmax-weighted mean of the slab centres (a soft argmax, as in Kendall et al., ICCV 2017,
+    for stereo), which can switch sharply between neighbouring pixels at a depth edge.
+    Channel order: depth channel(s), albedo, mask.
+    """
+
+    def __init__(self, z_min: float, z_max: float, depth_bins: int = 0):
         super().__init__()
         self.z_min, self.z_max = float(z_min), float(z_max)
+        self.depth_bins = int(depth_bins)
+        if self.depth_bins:
+            k = self.depth_bins
+            zc = self.z_min + (torch.arange(k) + 0.5) * (self.z_max - self.z_min) / k
+            self.register_buffer("z", zc.view(1, k, 1, 1).float(), persistent=False)
+
+    @property
+    def channels(self) -> int:
+        return 2 + max(1, self.depth_bins)
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
-        depth = self.z_min + (self.z_max - self.z_min) * torch.sigmoid(raw[:, 0:1])
-        albedo = torch.sigmoid(raw[:, 1:2])
-        return torch.cat([depth, albedo, raw[:, 2:3]], 1)
+        d = max(1, self.depth_bins)
+        if self.depth_bins:
+            depth = (torch.softmax(raw[:, :d], 1) * self.z).sum(1, keepdim=True)
+        else:
+            depth = self.z_min + (self.z_max - self.z_min) * torch.sigmoid(raw[:, 0:1])
+        albedo = torch.sigmoid(raw[:, d:d + 1])
+        return torch.cat([depth, albedo, raw[:, d + 1:d + 2]], 1)
+
+
+ENCODERS = ("linear", "mlp", "spatial", "conv")
+
+
+class TemporalEncoder(nn.Module):
+    """Per-scan-point features of the time profile ``(B, T, H, W) -> (B, C, H, W)``.
+
+    ``"linear"``: one 1x1 convolution over the ``T`` bins (time as channels).
+    ``"mlp"``: two 1x1 convolutions (``T -> 4 out -> out``), a per-point MLP of the profile.
+    ``"spatial"``: a 3x3 convolution over the full-resolution profiles of each point and its
+    eight neighbours (``T -> 2 out``), then a 1x1 convolution: the first layer can compare
+    arrival times across neighbouring scan points (the hyperbolae of off-axis returns)
+    before time is compressed.
+    ``"conv"``: strided 1-D convolutions along time at each scan point (3-D kernels of extent
+    1 across the wall, so no full-resolution 3-D convolution), time reduced by 16, the
+    remaining (channels x time) flattened into channels and mixed by a 1x1 convolution.
+    Lateral mixing is left to the 2-D U-Net in both cases.
+    """
+
+    def __init__(self, n_bins: int, out: int, kind: str = "linear", width: int = 8):
+        super().__init__()
+        if kind not in ENCODERS:
+            raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
+        self.kind = kind
+        if kind == "linear":
+            self.net = nn.Sequential(nn.Conv2d(n_bins, out, 1), nn.SiLU())
+            return
+        if kind == "mlp":
+            self.net = nn.Sequential(nn.Conv2d(n_bins, 4 * out, 1), nn.SiLU(),
+                                     nn.Conv2d(4 * out, out, 1), nn.SiLU())
+            return
+        if kind == "spatial":
+            self.net = nn.Sequential(nn.Conv2d(n_bins, 2 * out, 3, padding=1), nn.SiLU(),
+                                     nn.Conv2d(2 * out, out, 1), nn.SiLU())
+            return
+        w = int(width)
+        self.time = nn.Sequential(
+            nn.Conv1d(1, w, 7, stride=2, padding=3), nn.SiLU(),
+            nn.Conv1d(w, 2 * w, 5, stride=2, padding=2), nn.SiLU(),
+            nn.Conv1d(2 * w, 2 * w, 5, stride=4, padding=2), nn.SiLU())
+        t_out = n_bins
+        for k, st, pad in ((7, 2, 3), (5, 2, 2), (5, 4, 2)):
+            t_out = (t_out + 2 * pad - k) // st + 1
+        self.mix = nn.Sequential(nn.Conv2d(2 * w * t_out, out, 1), nn.SiLU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.kind != "conv":
+            return self.net(x)
+        b, t, h, w = x.shape
+        f = self.time(x.permute(0, 2, 3, 1).reshape(b * h * w, 1, t))  # (BHW, C, T')
+        f = f.reshape(b, h, w, -1).permute(0, 3, 1, 2)
+        return self.mix(f)
 
 
 class TransientUNet(nn.Module):
-    """U-Net on the normalised transient with time as channels (a 1x1 convolution compresses
-    the ``T`` bins to ``base * 2`` channels first).
+    """U-Net on the normalised transient: a temporal encoder (:class:`TemporalEncoder`)
+    compresses the ``T`` bins of each scan point to ``base * 2`` channels, then a 2-D U-Net.
 
     ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``: depth (m), albedo, foreground logit.
+
+    Options: ``encoder`` (see :class:`TemporalEncoder`); ``falloff`` adds the transient
+    weighted by ``(t / t_max)^4`` as a second input (far returns as bright as near ones);
+    ``depth_bins = K`` makes depth a soft argmax over ``K`` slabs (:class:`MapsHead`), and
+    ``evidence`` adds to each slab's logit, with a learned weight per slab, the normalised
+    counts at the slab's own round-trip time ``2 z / c`` (the direct return of a surface
+    parallel to the wall).
     """
 
     family = "unet"
 
-    def __init__(self, geometry: ModelGeometry, base: int = 16, levels: int = 3):
+    def __init__(self, geometry: ModelGeometry, base: int = 16, levels: int = 3,
+                 encoder: str = "linear", width: int = 8, falloff: bool = False,
+                 depth_bins: int = 0, evidence: bool = False):
         super().__init__()
+        if evidence and not depth_bins:
+            raise ValueError("evidence: needs depth_bins > 0")
         self.geometry = geometry
-        t = geometry.n_bins
-        self.squeeze = nn.Sequential(nn.Conv2d(t, base * 2, 1), nn.SiLU())
-        self.net = UNet2D(base * 2, 3, base, levels)
-        self.head = MapsHead(geometry.z_min, geometry.z_max)
+        self.falloff = bool(falloff)
+        t = geometry.n_bins * (2 if falloff else 1)
+        if falloff:  # (t / t_max)^4 at bin centres: undoes the confocal 1/r^4 of far returns
+            tc = geometry.t_start + (torch.arange(geometry.n_bins) + 0.5) * geometry.delta_t
+            w = (tc / tc[-1]).clamp_min(0) ** 4
+            self.register_buffer("t4", w.view(1, -1, 1, 1).float(), persistent=False)
+        if encoder == "linear":  # checkpoints before the encoder option
+            self.squeeze = nn.Sequential(nn.Conv2d(t, base * 2, 1), nn.SiLU())
+        else:
+            self.squeeze = TemporalEncoder(t, base * 2, encoder, width)
+        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins)
+        self.net = UNet2D(base * 2, self.head.channels, base, levels)
+        self.evidence = bool(evidence)
+        if evidence:
+            self.register_buffer("ev", self._slab_bins(geometry, depth_bins), persistent=False)
+            self.ev_w = nn.Parameter(torch.zeros(depth_bins))
+
+    @staticmethod
+    def _slab_bins(g: ModelGeometry, k: int) -> torch.Tensor:
+        """``(K, T)``: the mean over the bins whose round trip ``2 z`` falls in each slab."""
+        from baselines.lct import overlap_matrix
+
+        z_edges = g.z_min + torch.arange(k + 1, dtype=torch.float64) * (g.z_max - g.z_min) / k
+        t_edges = g.t_start + torch.arange(g.n_bins + 1, dtype=torch.float64) * g.delta_t
+        m = overlap_matrix(t_edges, 2 * z_edges)  # (K, T): fraction of each bin in a slab
+        return (m / m.sum(1, keepdim=True).clamp_min(1e-12)).float()
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
-        return self.head(self.net(self.squeeze(normalise_counts(tau))))
+        x = normalise_counts(tau)
+        xin = torch.cat([x, normalise_counts(tau * self.t4)], 1) if self.falloff else x
+        raw = self.net(self.squeeze(xin))
+        if self.evidence:
+            k = self.ev_w.numel()
+            ev = torch.einsum("kt,bthw->bkhw", self.ev, x) * self.ev_w.view(1, k, 1, 1)
+            raw = torch.cat([raw[:, :k] + ev, raw[:, k:]], 1)
+        return self.head(raw)

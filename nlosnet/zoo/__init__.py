@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 ZOO = Path(__file__).resolve().parent
-DEFAULT = "unet_confocal32"
+DEFAULT = "physics_confocal32"  # the most accurate on the test split (issue 5)
 
 
 def available() -> list[str]:
