@@ -81,10 +81,23 @@ def _cfg(data, family="unet", **optim):
     return load(None, over)
 
 
+def _assert_steps_lower_the_loss(model, pred, tau, d, a, m, cfg, steps=3):
+    """A few Adam steps on one batch lower the loss below that of ``pred``."""
+    from train.loop import losses
+
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = losses(pred, d, a, m, cfg["loss"]).item()
+    for _ in range(steps):
+        loss = losses(model(tau), d, a, m, cfg["loss"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert losses(model(tau), d, a, m, cfg["loss"]).item() < before
+
+
 @pytest.mark.parametrize("family", sorted(MODELS))
 def test_models_map_transients_to_maps_and_a_step_lowers_the_loss(family, data):
     from train.data import DatasetArrays, batches
-    from train.loop import losses
 
     torch.manual_seed(0)
     model = build_model(family, GEOM, **TINY[family])
@@ -95,14 +108,7 @@ def test_models_map_transients_to_maps_and_a_step_lowers_the_loss(family, data):
     assert pred.shape == (8, 3, 8, 8)
     assert ((pred[:, 0] >= GEOM.z_min) & (pred[:, 0] <= GEOM.z_max)).all()
     assert ((pred[:, 1] >= 0) & (pred[:, 1] <= 1)).all()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    before = losses(pred, d, a, m, cfg["loss"]).item()
-    for _ in range(3):
-        loss = losses(model(tau), d, a, m, cfg["loss"])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert losses(model(tau), d, a, m, cfg["loss"]).item() < before
+    _assert_steps_lower_the_loss(model, pred, tau, d, a, m, cfg)
     # counts from 1e2 to 1e8 per point: the normalised input makes the output scale-free
     with torch.no_grad():
         torch.testing.assert_close(model(tau * 1e5), model(tau), atol=2e-3, rtol=2e-3)
@@ -113,7 +119,6 @@ def test_models_map_transients_to_maps_and_a_step_lowers_the_loss(family, data):
     {"depth_bins": 8}, {"depth_bins": 8, "encoder": "spatial"}])
 def test_unet_options_give_maps_in_range_and_learn(options, data):
     from train.data import DatasetArrays, batches
-    from train.loop import losses
 
     torch.manual_seed(0)
     model = build_model("unet", GEOM, **TINY["unet"], **options)
@@ -122,14 +127,7 @@ def test_unet_options_give_maps_in_range_and_learn(options, data):
     pred = model(tau)
     assert pred.shape == (8, 3, 8, 8) and torch.isfinite(pred).all()
     assert ((pred[:, 0] >= GEOM.z_min) & (pred[:, 0] <= GEOM.z_max)).all()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    before = losses(pred, d, a, m, cfg["loss"]).item()
-    for _ in range(3):
-        loss = losses(model(tau), d, a, m, cfg["loss"])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert losses(model(tau), d, a, m, cfg["loss"]).item() < before
+    _assert_steps_lower_the_loss(model, pred, tau, d, a, m, cfg)
     with pytest.raises(ValueError, match="encoder"):
         build_model("unet", GEOM, encoder="transformer")
 

@@ -23,7 +23,7 @@ from torch import nn
 
 from nlosnet.models.geometry import ModelGeometry
 from nlosnet.models.normalise import normalise_counts
-from nlosnet.models.unet import MapsHead, TemporalEncoder, UNet2D
+from nlosnet.models.unet import MapsHead, TemporalEncoder, UNet2D, add_evidence
 
 
 def _binned_lct(g: ModelGeometry, binning: int, planes: int, **kwargs):
@@ -50,14 +50,6 @@ def _bin_time(x: torch.Tensor, binning: int) -> torch.Tensor:
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
     b = v.shape[0]
     return v / v.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, *([1] * (v.ndim - 1)))
-
-
-def _add_evidence(raw: torch.Tensor, vol: torch.Tensor, weight) -> torch.Tensor:
-    """Add ``weight[k] * |vol[:, k]|`` to the first ``K`` (depth-slab) logits of ``raw``."""
-    if weight is None:
-        return raw
-    k = weight.numel()
-    return torch.cat([raw[:, :k] + weight.view(1, k, 1, 1) * vol.abs(), raw[:, k:]], 1)
 
 
 class TemporalFeatures(nn.Module):
@@ -120,7 +112,7 @@ class LCTNet(nn.Module):
         vol = self.lct(f.reshape(b * (self.features + 1), -1, h, w))
         vol = _unit_max(vol.reshape(b, self.features + 1, -1, h, w))
         raw = self.net(torch.cat([vol.reshape(b, -1, h, w), self.encode(x)], 1))
-        return self.head(_add_evidence(raw, vol[:, 0], self.ev_w))
+        return self.head(add_evidence(raw, vol[:, 0], self.ev_w))
 
 
 class UnrolledLCT(nn.Module):
@@ -186,4 +178,4 @@ class UnrolledLCT(nn.Module):
             x = x + reg(x)
         x = _unit_max(x)
         raw = self.net(torch.cat([x, self.encode(x_norm)], 1))
-        return self.head(_add_evidence(raw, x, self.ev_w))
+        return self.head(add_evidence(raw, x, self.ev_w))

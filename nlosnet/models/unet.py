@@ -78,6 +78,14 @@ class MapsHead(nn.Module):
         return torch.cat([depth, albedo, raw[:, d + 1:d + 2]], 1)
 
 
+def add_evidence(raw: torch.Tensor, vol: torch.Tensor, weight) -> torch.Tensor:
+    """Add ``weight[k] * |vol[:, k]|`` to the first ``K`` (depth-slab) logits of ``raw``."""
+    if weight is None:
+        return raw
+    k = weight.numel()
+    return torch.cat([raw[:, :k] + weight.view(1, k, 1, 1) * vol.abs(), raw[:, k:]], 1)
+
+
 ENCODERS = ("linear", "mlp", "spatial", "conv")
 
 
@@ -93,7 +101,7 @@ class TemporalEncoder(nn.Module):
     ``"conv"``: strided 1-D convolutions along time at each scan point (3-D kernels of extent
     1 across the wall, so no full-resolution 3-D convolution), time reduced by 16, the
     remaining (channels x time) flattened into channels and mixed by a 1x1 convolution.
-    Lateral mixing is left to the 2-D U-Net in both cases.
+    Except for ``"spatial"``, lateral mixing is left to the 2-D U-Net.
     """
 
     def __init__(self, n_bins: int, out: int, kind: str = "linear", width: int = 8):
@@ -160,10 +168,9 @@ class TransientUNet(nn.Module):
             tc = geometry.t_start + (torch.arange(geometry.n_bins) + 0.5) * geometry.delta_t
             w = (tc / tc[-1]).clamp_min(0) ** 4
             self.register_buffer("t4", w.view(1, -1, 1, 1).float(), persistent=False)
-        if encoder == "linear":  # checkpoints before the encoder option
-            self.squeeze = nn.Sequential(nn.Conv2d(t, base * 2, 1), nn.SiLU())
-        else:
-            self.squeeze = TemporalEncoder(t, base * 2, encoder, width)
+        self.squeeze = TemporalEncoder(t, base * 2, encoder, width)
+        if encoder == "linear":  # the bare Sequential: parameter names of older checkpoints
+            self.squeeze = self.squeeze.net
         self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins)
         self.net = UNet2D(base * 2, self.head.channels, base, levels)
         self.evidence = bool(evidence)
@@ -185,8 +192,6 @@ class TransientUNet(nn.Module):
         x = normalise_counts(tau)
         xin = torch.cat([x, normalise_counts(tau * self.t4)], 1) if self.falloff else x
         raw = self.net(self.squeeze(xin))
-        if self.evidence:
-            k = self.ev_w.numel()
-            ev = torch.einsum("kt,bthw->bkhw", self.ev, x) * self.ev_w.view(1, k, 1, 1)
-            raw = torch.cat([raw[:, :k] + ev, raw[:, k:]], 1)
+        if self.evidence:  # x >= 0, so the helper's |.| changes nothing here
+            raw = add_evidence(raw, torch.einsum("kt,bthw->bkhw", self.ev, x), self.ev_w)
         return self.head(raw)
