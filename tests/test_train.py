@@ -179,7 +179,7 @@ def test_a_tiny_model_overfits_one_batch(data):
     tau, d, a, m = next(batches(DatasetArrays(data[0]), cfg, 1, train=True))
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = None
-    for _ in range(200):
+    for _ in range(300):
         loss = losses(model(tau), d, a, m, cfg["loss"])
         first = first or loss.item()
         opt.zero_grad()
@@ -288,3 +288,53 @@ def test_the_shipped_models_load_and_describe_themselves():
         assert out.shape == (2, 3, 32, 32) and torch.isfinite(out).all()
         g = model.geometry
         assert ((out[:, 0] >= g.z_min) & (out[:, 0] <= g.z_max)).all()
+
+
+def test_input_helpers_keep_the_transient_linear_and_find_each_points_peak():
+    from nlosnet.models.normalise import early_bins, scale_counts, subtract_background
+    from nlosnet.models.unet import MapsHead, add_evidence, evidence_gain, point_profiles
+
+    g = ModelGeometry()  # 2 z_min = 0.6 m of path, less 0.06 m: bins [0, 54) are empty
+    assert early_bins(g) == 54 and early_bins(GEOM) == 18
+    gen = torch.Generator().manual_seed(0)
+    signal = torch.rand(2, 64, 3, 3, generator=gen, dtype=torch.float64)
+    signal[:, :18] = 0
+    bg = torch.rand(2, 1, 3, 3, generator=gen, dtype=torch.float64)
+    torch.testing.assert_close(subtract_background(signal + bg, 18), signal)
+    torch.testing.assert_close(subtract_background(signal + bg, 4), signal + bg)  # too few
+    torch.testing.assert_close(scale_counts(7.0 * signal), scale_counts(signal))
+    torch.testing.assert_close(scale_counts(signal) * signal.mean((1, 2, 3), keepdim=True),
+                               signal)
+    vol = torch.rand(2, 5, 3, 3, generator=gen, dtype=torch.float64)
+    vol[0, :, 0, 0] = 0  # an empty point: zero profile, finite brightness
+    prof, bright = point_profiles(-vol)
+    assert prof.shape == vol.shape and bright.shape == (2, 1, 3, 3)
+    torch.testing.assert_close(prof.amax(1)[1], torch.ones(3, 3, dtype=torch.float64))
+    assert prof[0, :, 0, 0].abs().sum() == 0 and torch.isfinite(bright).all()
+    assert (bright <= 1e-6).all() and bright.flatten(1).amax(1).sub(1e-6).abs().max() < 1e-9
+    # a unit profile peaked at slab 3 of 6, with gain 50, puts the soft argmax on slab 3
+    head = MapsHead(0.3, 0.9, depth_bins=6)
+    prof = torch.zeros(1, 6, 1, 1)
+    prof[0, 3] = 1.0
+    raw = add_evidence(torch.zeros(1, 8, 1, 1), prof, evidence_gain(6, 50.0))
+    assert head(raw)[0, 0].item() == pytest.approx(0.65, abs=1e-6)
+    assert torch.equal(add_evidence(raw, prof, None), raw)
+    with pytest.raises(ValueError, match="gain"):
+        evidence_gain(6, 0.0)
+
+
+@pytest.mark.parametrize("family", ["physics", "unrolled"])
+def test_an_untrained_lct_model_starts_at_the_lct_depth_of_a_plane(family, data):
+    """The evidence shortcut: before any training, a rectangle rendered by the forward
+    model comes back within one depth plane of its depth at most of its pixels."""
+    import h5py
+
+    torch.manual_seed(0)
+    model = build_model(family, GEOM, **TINY[family]).eval()
+    with h5py.File(data[0], "r") as h5:
+        clean = torch.as_tensor(h5["transient_clean"][:8])
+        depth, mask = h5["depth"][:8], h5["mask"][:8].astype(bool)
+    with torch.no_grad():
+        pred = model(clean)[:, 0].numpy()
+    err = np.abs(pred - depth)[mask]
+    assert np.median(err) < (GEOM.z_max - GEOM.z_min) / 8, np.median(err)

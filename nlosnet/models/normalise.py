@@ -13,3 +13,28 @@ def normalise_counts(tau: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
     """
     m = tau.flatten(1).mean(1).clamp_min(eps).view(-1, *([1] * (tau.ndim - 1)))
     return torch.log1p(tau.clamp_min(0) / m)
+
+
+def scale_counts(tau: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """``tau / m`` with ``m`` the item's mean count per bin: invariant to the photon budget and
+    still linear in the transient, so a linear reconstruction (LCT) of it keeps its meaning.
+    ``tau``: ``(B, T, H, W)``."""
+    m = tau.clamp_min(0).flatten(1).mean(1).clamp_min(eps).view(-1, *([1] * (tau.ndim - 1)))
+    return tau / m
+
+
+def early_bins(geometry, margin: float = 0.06) -> int:
+    """Bins that end before any return from the hidden volume can arrive: confocal path
+    ``2 z_min``, less ``margin`` (m of path: 3 sigma of the default 60 ps timing jitter)."""
+    k = int((2 * geometry.z_min - margin - geometry.t_start) // geometry.delta_t)
+    return max(0, min(k, geometry.n_bins))
+
+
+def subtract_background(tau: torch.Tensor, k_bg: int, min_bins: int = 8) -> torch.Tensor:
+    """Subtract each scan point's background per bin, measured as the mean of its first
+    ``k_bg`` bins (those the hidden volume cannot produce, :func:`early_bins`); unchanged when
+    fewer than ``min_bins`` such bins exist. Not clipped (a linear reconstruction of it stays
+    unbiased; :func:`normalise_counts` clips). ``tau``: ``(B, T, H, W)``."""
+    if k_bg < min_bins:
+        return tau
+    return tau - tau[:, :k_bg].mean(1, keepdim=True)

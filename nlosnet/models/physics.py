@@ -10,9 +10,15 @@
   (proximal-gradient unrolling, Gregor & LeCun, ICML 2010; the LCT model of O'Toole et al.,
   Nature 555, 2018).
 
-Both bin time by ``time_binning`` before the LCT (its FFTs are the cost of a step on a CPU)
-and feed the U-Net the transient's own per-point features (:class:`TemporalEncoder`) next
-to the volume.
+Both subtract each point's background (measured on the bins before the hidden volume can
+answer), run the LCT on the transient scaled by its mean count (linear, so the LCT keeps its
+meaning; the log-compressed counts feed only the learned layers), bin time by
+``time_binning`` before the LCT (its FFTs are the cost of a step on a CPU), give the U-Net
+each point's depth profile scaled to a unit peak plus its log brightness
+(:func:`~nlosnet.models.unet.point_profiles`: a far surface is 1/z^4 dimmer than a near one
+but its profile peaks as clearly) and the transient's own per-point features
+(:class:`TemporalEncoder`), and start the depth soft argmax at the LCT's peak (the profile
+added to the plane logits with a learned gain, :func:`~nlosnet.models.unet.add_evidence`).
 """
 
 from __future__ import annotations
@@ -22,8 +28,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from nlosnet.models.geometry import ModelGeometry
-from nlosnet.models.normalise import normalise_counts
-from nlosnet.models.unet import MapsHead, TemporalEncoder, UNet2D, add_evidence
+from nlosnet.models.normalise import early_bins, normalise_counts, scale_counts, subtract_background
+from nlosnet.models.unet import (
+    MapsHead,
+    TemporalEncoder,
+    UNet2D,
+    add_evidence,
+    evidence_gain,
+    point_profiles,
+)
 
 
 def _binned_lct(g: ModelGeometry, binning: int, planes: int, **kwargs):
@@ -36,8 +49,7 @@ def _binned_lct(g: ModelGeometry, binning: int, planes: int, **kwargs):
         raise ValueError(f"time_binning: {binning} does not divide n_bins = {g.n_bins}")
     scan = Scan.confocal_wall(g.wall_size, g.n_points, g.n_bins // binning,
                               g.delta_t * binning, g.t_start)
-    return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes),
-               oversample=1.0, **kwargs)
+    return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
 
 
 def _bin_time(x: torch.Tensor, binning: int) -> torch.Tensor:
@@ -81,50 +93,60 @@ class TemporalFeatures(nn.Module):
 class LCTNet(nn.Module):
     """Learned temporal features -> LCT -> depth planes as channels -> 2-D U-Net.
 
-    ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``. The U-Net sees the LCT volumes of the
-    normalised transient and of ``features`` learned feature channels (each scaled to a unit
-    maximum), plus the transient's per-point features. Depth is a soft argmax over the LCT's
-    depth planes (:class:`~nlosnet.models.unet.MapsHead` with ``depth_bins = planes``), and
-    with ``evidence`` each plane's logit also gets the LCT volume of the transient at that
-    plane times a learned weight: the classical answer is one shortcut away.
+    ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``. The U-Net sees the LCT volume of the
+    (background-subtracted, mean-scaled) transient as per-point unit-peak profiles and log
+    brightness, the LCT volumes of ``features`` learned feature channels of the log counts
+    (each scaled to a unit maximum), and the transient's per-point features. Depth is a soft
+    argmax over the LCT's depth planes (:class:`~nlosnet.models.unet.MapsHead` with
+    ``depth_bins = planes``), and with ``evidence`` each plane's logit also gets the LCT
+    profile at that plane times a learned gain (starting at ``gain``): the model starts from
+    the classical answer (a soft LCT peak) and learns where to depart from it.
     """
 
     family = "physics"
 
     def __init__(self, geometry: ModelGeometry, features: int = 1, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
-                 evidence: bool = True):
+                 evidence: bool = True, gain: float = 5.0):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
         self.binning = int(time_binning)
-        self.embed = TemporalFeatures(features)
+        self.k_bg = early_bins(geometry)
+        self.embed = TemporalFeatures(features) if self.features else None
         self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
         self.encode = TemporalEncoder(geometry.n_bins, base * 2)
         self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
-        self.net = UNet2D((features + 1) * planes + base * 2, self.head.channels, base, levels)
-        self.ev_w = nn.Parameter(torch.zeros(planes)) if evidence else None
+        self.net = UNet2D((features + 1) * planes + 1 + base * 2, self.head.channels, base,
+                          levels)
+        self.ev_log = evidence_gain(planes, gain) if evidence else None
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b, t, h, w = tau.shape
+        tau = subtract_background(tau, self.k_bg)
         x = normalise_counts(tau)
-        xb = _bin_time(x, self.binning) / self.binning
-        f = torch.cat([xb[:, None], self.embed(xb)], 1)  # (B, F + 1, T', H, W)
-        vol = self.lct(f.reshape(b * (self.features + 1), -1, h, w))
-        vol = _unit_max(vol.reshape(b, self.features + 1, -1, h, w))
-        raw = self.net(torch.cat([vol.reshape(b, -1, h, w), self.encode(x)], 1))
-        return self.head(add_evidence(raw, vol[:, 0], self.ev_w))
+        lin = _bin_time(scale_counts(tau), self.binning) / self.binning
+        profile, bright = point_profiles(self.lct(lin))
+        parts = [profile, bright]
+        if self.embed is not None:
+            f = self.embed(_bin_time(x, self.binning) / self.binning)  # (B, F, T', H, W)
+            vol = self.lct(f.reshape(b * self.features, -1, h, w))
+            parts.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
+        raw = self.net(torch.cat(parts + [self.encode(x)], 1))
+        return self.head(add_evidence(raw, profile, self.ev_log))
 
 
 class UnrolledLCT(nn.Module):
     """Unrolled proximal-gradient reconstruction with the light-cone model.
 
-    ``x_0`` is the Wiener LCT of ``y`` (the binned transient window of the normalised data)
-    scaled to fit ``A x_0 ~ y``; then ``x_{k+1} = x_k - (eta_k / L) A^T (A x_k - y) +
+    ``x_0`` is the Wiener LCT of ``y`` (the binned transient window of the background-
+    subtracted, mean-scaled data) scaled to fit ``A x_0 ~ y``, and both are divided by
+    ``max |x_0|``; then ``x_{k+1} = x_k - (eta_k / L) A^T (A x_k - y) +
     R_k(x_k)`` with ``L`` the largest eigenvalue of ``A^T A`` (power iteration, at build
     time), ``eta_k`` learned (initially 1) and ``R_k`` a two-layer convolution over depth
-    planes as channels; then a 2-D U-Net on the volume and the transient's per-point
-    features, with depth a soft argmax over the planes (and, with ``evidence``, the final
-    volume added to the plane logits with learned weights, as in :class:`LCTNet`).
+    planes as channels; then a 2-D U-Net on the final volume's per-point profiles and log
+    brightness and the transient's per-point features, with depth a soft argmax over the
+    planes (and, with ``evidence``, the profiles added to the plane logits with learned
+    gains, as in :class:`LCTNet`).
     ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``.
     """
 
@@ -132,10 +154,11 @@ class UnrolledLCT(nn.Module):
 
     def __init__(self, geometry: ModelGeometry, iterations: int = 3, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
-                 evidence: bool = True):
+                 evidence: bool = True, gain: float = 5.0):
         super().__init__()
         self.geometry = geometry
         self.binning = int(time_binning)
+        self.k_bg = early_bins(geometry)
         self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
         lip = torch.tensor(self._lipschitz(planes), dtype=torch.float32)
         self.register_buffer("lipschitz", lip, persistent=False)
@@ -149,8 +172,8 @@ class UnrolledLCT(nn.Module):
             nn.init.zeros_(r[2].bias)
         self.encode = TemporalEncoder(geometry.n_bins, base * 2)
         self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
-        self.net = UNet2D(planes + base * 2, self.head.channels, base, levels)
-        self.ev_w = nn.Parameter(torch.zeros(planes)) if evidence else None
+        self.net = UNet2D(planes + 1 + base * 2, self.head.channels, base, levels)
+        self.ev_log = evidence_gain(planes, gain) if evidence else None
 
     def _lipschitz(self, planes: int, iters: int = 30) -> float:
         h, w = self.lct.hw
@@ -166,16 +189,18 @@ class UnrolledLCT(nn.Module):
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b = tau.shape[0]
-        x_norm = normalise_counts(tau)
-        xb = _bin_time(x_norm, self.binning) / self.binning
+        tau = subtract_background(tau, self.k_bg)
+        xb = _bin_time(scale_counts(tau), self.binning) / self.binning
         y = xb[:, self.lct.k0:self.lct.k1]
         x = self.lct(xb)
         ax = self.lct.A(x)
         s = (ax * y).flatten(1).sum(1) / (ax * ax).flatten(1).sum(1).clamp_min(1e-12)
         x = x * s.view(b, 1, 1, 1)
+        c = x.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, 1, 1, 1)
+        x, y = x / c, y / c
         for eta, reg in zip(self.eta, self.reg, strict=True):
             x = x - (eta / self.lipschitz) * self.lct.A_adjoint(self.lct.A(x) - y)
             x = x + reg(x)
-        x = _unit_max(x)
-        raw = self.net(torch.cat([x, self.encode(x_norm)], 1))
-        return self.head(add_evidence(raw, x, self.ev_w))
+        profile, bright = point_profiles(x)
+        raw = self.net(torch.cat([profile, bright, self.encode(normalise_counts(tau))], 1))
+        return self.head(add_evidence(raw, profile, self.ev_log))

@@ -6,11 +6,13 @@ Ronneberger, Fischer, Brox, MICCAI 2015 (U-Net); the output head follows convent
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
 from nlosnet.models.geometry import ModelGeometry
-from nlosnet.models.normalise import normalise_counts
+from nlosnet.models.normalise import early_bins, normalise_counts, subtract_background
 
 
 def block(cin: int, cout: int) -> nn.Sequential:
@@ -78,12 +80,37 @@ class MapsHead(nn.Module):
         return torch.cat([depth, albedo, raw[:, d + 1:d + 2]], 1)
 
 
-def add_evidence(raw: torch.Tensor, vol: torch.Tensor, weight) -> torch.Tensor:
-    """Add ``weight[k] * |vol[:, k]|`` to the first ``K`` (depth-slab) logits of ``raw``."""
-    if weight is None:
+def point_profiles(vol: torch.Tensor, floor: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each scan point's depth profile scaled to a unit peak, and its log peak brightness.
+
+    ``vol``: ``(B, K, H, W)``, one value per depth plane (or slab). Returns ``profile =
+    |vol| / max_k |vol|`` ``(B, K, H, W)`` in [0, 1] (where the point's return lies, however
+    faint: a far surface is 1/z^4 dimmer than a near one) and ``log(max_k |vol| / max |vol|
+    + floor)`` ``(B, 1, H, W)`` (<= 0: how bright the point is next to the brightest).
+    """
+    a = vol.abs()
+    peak = a.amax(1, keepdim=True)
+    top = peak.flatten(1).amax(1).clamp_min(1e-30).view(-1, 1, 1, 1)
+    return a / peak.clamp_min(1e-30), torch.log(peak / top + floor)
+
+
+def add_evidence(raw: torch.Tensor, profile: torch.Tensor, log_gain) -> torch.Tensor:
+    """Add ``exp(log_gain[k]) * profile[:, k]`` to the first ``K`` (depth-slab) logits of
+    ``raw``: with a unit-peak profile (:func:`point_profiles`) and a gain of a few, the soft
+    argmax starts at the classical peak depth. The gain is learned on a log scale (a step of
+    Adam moves a parameter by about the learning rate, far too slowly for a linear gain that
+    must reach ~10). ``log_gain=None``: ``raw`` unchanged."""
+    if log_gain is None:
         return raw
-    k = weight.numel()
-    return torch.cat([raw[:, :k] + weight.view(1, k, 1, 1) * vol.abs(), raw[:, k:]], 1)
+    k = log_gain.numel()
+    return torch.cat([raw[:, :k] + log_gain.exp().view(1, k, 1, 1) * profile, raw[:, k:]], 1)
+
+
+def evidence_gain(k: int, gain: float) -> nn.Parameter:
+    """``(k,)`` log gains for :func:`add_evidence`, all starting at ``log(gain)``."""
+    if not gain > 0:
+        raise ValueError(f"gain: expected > 0, got {gain}")
+    return nn.Parameter(torch.full((int(k),), math.log(gain)))
 
 
 ENCODERS = ("linear", "mlp", "spatial", "conv")
@@ -148,16 +175,18 @@ class TransientUNet(nn.Module):
     Options: ``encoder`` (see :class:`TemporalEncoder`); ``falloff`` adds the transient
     weighted by ``(t / t_max)^4`` as a second input (far returns as bright as near ones);
     ``depth_bins = K`` makes depth a soft argmax over ``K`` slabs (:class:`MapsHead`), and
-    ``evidence`` adds to each slab's logit, with a learned weight per slab, the normalised
-    counts at the slab's own round-trip time ``2 z / c`` (the direct return of a surface
-    parallel to the wall).
+    ``evidence`` adds to each slab's logit, with a learned gain per slab (starting at
+    ``gain``), the point's normalised counts at the slab's own round-trip time ``2 z / c``
+    scaled to a unit peak over the slabs (the direct return of a surface parallel to the
+    wall; :func:`add_evidence`). Each point's background per bin, measured on the bins before
+    the hidden volume can answer, is subtracted first.
     """
 
     family = "unet"
 
     def __init__(self, geometry: ModelGeometry, base: int = 16, levels: int = 3,
                  encoder: str = "linear", width: int = 8, falloff: bool = False,
-                 depth_bins: int = 0, evidence: bool = False):
+                 depth_bins: int = 0, evidence: bool = False, gain: float = 5.0):
         super().__init__()
         if evidence and not depth_bins:
             raise ValueError("evidence: needs depth_bins > 0")
@@ -174,9 +203,10 @@ class TransientUNet(nn.Module):
         self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins)
         self.net = UNet2D(base * 2, self.head.channels, base, levels)
         self.evidence = bool(evidence)
+        self.k_bg = early_bins(geometry)
         if evidence:
             self.register_buffer("ev", self._slab_bins(geometry, depth_bins), persistent=False)
-            self.ev_w = nn.Parameter(torch.zeros(depth_bins))
+            self.ev_log = evidence_gain(depth_bins, gain)
 
     @staticmethod
     def _slab_bins(g: ModelGeometry, k: int) -> torch.Tensor:
@@ -189,9 +219,11 @@ class TransientUNet(nn.Module):
         return (m / m.sum(1, keepdim=True).clamp_min(1e-12)).float()
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        tau = subtract_background(tau, self.k_bg)
         x = normalise_counts(tau)
         xin = torch.cat([x, normalise_counts(tau * self.t4)], 1) if self.falloff else x
         raw = self.net(self.squeeze(xin))
-        if self.evidence:  # x >= 0, so the helper's |.| changes nothing here
-            raw = add_evidence(raw, torch.einsum("kt,bthw->bkhw", self.ev, x), self.ev_w)
+        if self.evidence:
+            profile = point_profiles(torch.einsum("kt,bthw->bkhw", self.ev, x))[0]
+            raw = add_evidence(raw, profile, self.ev_log)
         return self.head(raw)

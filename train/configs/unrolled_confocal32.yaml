@@ -9,7 +9,7 @@ data:
   photons: [100.0, 1.0e+5]   # per scan point, log-uniform, redrawn every epoch
   background: [0.0, 1.0]     # fraction of the photon budget, uniform over the bins
   flips: true
-optim: {lr: 2.0e-3, batch_size: 16, epochs: 12, patience: 15, time_budget_min: 25}
+optim: {lr: 2.0e-3, batch_size: 16, epochs: 18, patience: 30, time_budget_min: 29}
 loss: {depth: 1.0, albedo: 0.5, mask: 0.3, depth_norm: rmse}
 seed: 0
 threads: 2
