@@ -18,14 +18,14 @@ import math
 import numpy as np
 import torch
 
-JITTER_FWHM = 0.018  # m of path (60 ps), conventions.md
+from baselines.filters import JITTER_FWHM_M, temporal_jitter
 
 
 class DatasetArrays:
     """A dataset file loaded into memory: noisy transients, the clean ones blurred by the
     detector jitter (``clean``: ready for :func:`spad_resample`) and ground truth."""
 
-    def __init__(self, path, jitter_fwhm: float = JITTER_FWHM):
+    def __init__(self, path, jitter_fwhm: float = JITTER_FWHM_M):
         import h5py
 
         from nlosnet.io.nlosnet_h5 import DatasetFile
@@ -42,8 +42,6 @@ class DatasetArrays:
             self.mask = torch.from_numpy(h5["mask"][()].astype(bool))
         self.delta_t = float(self.geometry_capture.delta_t)
         if self.clean is not None:
-            from baselines.filters import temporal_jitter
-
             for i in range(0, len(self.clean), 64):  # in place, in chunks: bounded memory
                 c = self.clean[i:i + 64]
                 c.copy_(temporal_jitter(c, self.delta_t, jitter_fwhm).clamp_min(0))

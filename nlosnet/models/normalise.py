@@ -25,7 +25,8 @@ def scale_counts(tau: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
 
 def early_bins(geometry, margin: float = 0.06) -> int:
     """Bins that end before any return from the hidden volume can arrive: confocal path
-    ``2 z_min``, less ``margin`` (m of path: 3 sigma of the default 60 ps timing jitter)."""
+    ``2 z_min``, less ``margin`` (m of path: over 3x the 1.8 cm FWHM of the default 60 ps
+    timing jitter, so a blurred first return stays out of the background estimate)."""
     k = int((2 * geometry.z_min - margin - geometry.t_start) // geometry.delta_t)
     return max(0, min(k, geometry.n_bins))
 

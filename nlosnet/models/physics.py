@@ -52,11 +52,12 @@ def _binned_lct(g: ModelGeometry, binning: int, planes: int, **kwargs):
     return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
 
 
-def _bin_time(x: torch.Tensor, binning: int) -> torch.Tensor:
+def _bin_mean(x: torch.Tensor, binning: int) -> torch.Tensor:
+    """``(B, T, H, W) -> (B, T / binning, H, W)``: the mean of each ``binning`` bins."""
     if binning == 1:
         return x
     b, t, h, w = x.shape
-    return x.reshape(b, t // binning, binning, h, w).sum(2)
+    return x.reshape(b, t // binning, binning, h, w).sum(2) / binning
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
@@ -124,11 +125,11 @@ class LCTNet(nn.Module):
         b, t, h, w = tau.shape
         tau = subtract_background(tau, self.k_bg)
         x = normalise_counts(tau)
-        lin = _bin_time(scale_counts(tau), self.binning) / self.binning
+        lin = _bin_mean(scale_counts(tau), self.binning)
         profile, bright = point_profiles(self.lct(lin))
         parts = [profile, bright]
         if self.embed is not None:
-            f = self.embed(_bin_time(x, self.binning) / self.binning)  # (B, F, T', H, W)
+            f = self.embed(_bin_mean(x, self.binning))  # (B, F, T', H, W)
             vol = self.lct(f.reshape(b * self.features, -1, h, w))
             parts.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
         raw = self.net(torch.cat(parts + [self.encode(x)], 1))
@@ -190,7 +191,7 @@ class UnrolledLCT(nn.Module):
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b = tau.shape[0]
         tau = subtract_background(tau, self.k_bg)
-        xb = _bin_time(scale_counts(tau), self.binning) / self.binning
+        xb = _bin_mean(scale_counts(tau), self.binning)
         y = xb[:, self.lct.k0:self.lct.k1]
         x = self.lct(xb)
         ax = self.lct.A(x)

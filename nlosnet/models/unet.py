@@ -61,9 +61,11 @@ class MapsHead(nn.Module):
         super().__init__()
         self.z_min, self.z_max = float(z_min), float(z_max)
         self.depth_bins = int(depth_bins)
-        if self.depth_bins:
+        if self.depth_bins:  # the slab centres are the LCT models' depth planes
+            from baselines.methods import plane_centres
+
             k = self.depth_bins
-            zc = self.z_min + (torch.arange(k) + 0.5) * (self.z_max - self.z_min) / k
+            zc = plane_centres((self.z_min, self.z_max), k)
             self.register_buffer("z", zc.view(1, k, 1, 1).float(), persistent=False)
 
     @property
