@@ -18,6 +18,11 @@ light-cone forward model), interpolates ``u`` back to the depth planes and undoe
 The kernel ``K`` is the discretised light cone ``delta(r^2 + u - v)`` on the scan lattice,
 normalised to unit L2 norm (so ``snr`` is relative to a unit mean spectral power). Any ``T``
 works; FFT lengths are rounded up to sizes with small prime factors.
+
+Two implementations of the same operator (:meth:`LCT.set_impl`): ``'fft'`` (``torch.fft``
+and sparse resampling matrices, the default) and ``'matmul'`` (dense resampling and real DFT
+matrices on the padded grid, exact to rounding): only matrix products, so the layer exports
+to ONNX as ``MatMul`` nodes, which ONNX Runtime runs far faster on a CPU than its ``DFT``.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from torch import nn
 from baselines.geometry import Scan
 
 RADIOMETRY = ("diffuse", "retroreflective")
+IMPLS = ("fft", "matmul")
 
 
 def fast_len(n: int) -> int:
@@ -99,6 +105,33 @@ def _sparse(mat: torch.Tensor) -> torch.Tensor:
     return mat.to_sparse_coo().coalesce()
 
 
+def dft_matrices(n: int, length: int, *, real: bool = False) -> dict[str, torch.Tensor]:
+    """Real matrices of a length-``length`` DFT of ``n`` leading samples (zero-padded) and of
+    its inverse cropped to the first ``n`` outputs (float64).
+
+    Forward ``X = F x``: ``"c" (L, n) = cos(2 pi k j / L)``, ``"s" = -sin(...)`` (so ``Re X =
+    c x``, ``Im X = s x`` for real ``x``). Inverse ``x = G X``: ``"gc" (n, L) = cos / L``,
+    ``"gs" = sin / L`` (``Re x = gc Re X - gs Im X``). ``real=True``: the half spectrum of a
+    real signal (``L // 2 + 1`` rows, as ``torch.fft.rfft``); the inverse then weights each
+    frequency by its multiplicity and drops imaginary parts as ``torch.fft.irfft`` does
+    (``Re x = gc Re X + gs Im X`` with ``gs`` the negated weighted sine).
+    """
+    k = torch.arange(length // 2 + 1 if real else length, dtype=torch.float64)
+    j = torch.arange(n, dtype=torch.float64)
+    ang = 2 * math.pi * torch.outer(k, j).remainder(length) / length  # (K, n)
+    out = {"c": torch.cos(ang), "s": -torch.sin(ang)}
+    if not real:
+        out["gc"], out["gs"] = torch.cos(ang).T / length, torch.sin(ang).T / length
+        return out
+    wk = torch.full((k.numel(),), 2.0, dtype=torch.float64)
+    wk[0] = 1.0
+    if length % 2 == 0:
+        wk[-1] = 1.0
+    out["gc"] = (torch.cos(ang) * wk[:, None]).T / length  # (n, K)
+    out["gs"] = (-torch.sin(ang) * wk[:, None]).T / length
+    return out
+
+
 class LCT(nn.Module):
     """Light-cone transform reconstruction of a confocal scan (O'Toole et al. 2018).
 
@@ -122,6 +155,10 @@ class LCT(nn.Module):
         of ``z_range`` a ``v`` cell spans at most the native depth step ``delta_t / 2``
         (``v = d^2`` is uniform, so a fixed count resolves near depths more coarsely), and
         never fewer than the window's bins.
+    impl : {'fft', 'matmul'}
+        ``torch.fft`` with sparse resampling (default), or dense matrix products only (real
+        DFT matrices on the padded grid; the same operator to rounding, exportable to ONNX);
+        switch later with :meth:`set_impl`.
 
     Notes
     -----
@@ -132,7 +169,7 @@ class LCT(nn.Module):
 
     def __init__(self, scan: Scan, z_range=None, *, z=None, snr: float = 10.0,
                  radiometry: str = "diffuse", method: str = "wiener",
-                 oversample: float | None = None):
+                 oversample: float | None = None, impl: str = "fft"):
         super().__init__()
         axes = confocal_axes(scan, "lct")
         if radiometry not in RADIOMETRY:
@@ -194,6 +231,16 @@ class LCT(nn.Module):
         ix = (ox.long()[None, :].expand_as(mv)) % lx
         self._cone = (mv[keep], iy[keep], ix[keep])  # kernel support on the padded grid
         self._spectra: dict = {}  # (kind, dtype, device) -> spectrum, built on first use
+        self._dense: dict = {}  # (name, dtype, device) -> dense matrices of impl 'matmul'
+        self.set_impl(impl)
+
+    def set_impl(self, impl: str) -> LCT:
+        """Choose ``'fft'`` (``torch.fft``, sparse resampling) or ``'matmul'`` (dense matrix
+        products only: exportable to ONNX, exact to rounding); returns ``self``."""
+        if impl not in IMPLS:
+            raise ValueError(f"impl: expected one of {IMPLS}, got {impl!r}")
+        self.impl = impl
+        return self
 
     def _spectrum(self, kind: str, rdt: torch.dtype, device) -> torch.Tensor:
         """The kernel's (``'kernel'``, ``'adjoint'``) or the filter's (``'filter'``) spectrum
@@ -222,8 +269,49 @@ class LCT(nn.Module):
         return self._spectrum("kernel", torch.float64, "cpu")
 
     # ------------------------------------------------------------------ helpers
+    def _dense_get(self, name: str, dt: torch.dtype, device) -> torch.Tensor:
+        key = (name, dt, str(device))
+        if key not in self._dense:
+            if name.startswith("spec_"):
+                spec = self._spectrum(name[5:], dt, device)
+                lv = self.pad[0]
+                self._dense[key] = (spec.real.reshape(lv, -1).to(dt),
+                                                        spec.imag.reshape(lv, -1).to(dt))
+            elif name.startswith("dft_"):
+                axis = int(name[4:])
+                n = (self.m, *self.hw)[axis]
+                mats = dft_matrices(n, self.pad[axis], real=axis == 2)
+                self._dense[key] = {k: v.to(dtype=dt, device=device) for k, v in mats.items()}
+            else:
+                self._dense[key] = getattr(self, name).to_dense().to(dtype=dt, device=device)
+        return self._dense[key]
+
+    def _matmul_apply(self, x: torch.Tensor, kind: str) -> torch.Tensor:
+        """:meth:`_fft_apply` as real matrix products: DFT along x (half spectrum), y and v,
+        the spectrum, and the inverse DFTs cropped to the unpadded grid."""
+        dt, dev = x.dtype, x.device
+        fv, fy, fx = (self._dense_get(f"dft_{a}", dt, dev) for a in range(3))
+        sr, si = self._dense_get(f"spec_{kind}", dt, dev)
+        m = self.m  # batch reshapes use -1: no shape ops in an export
+        ly, kx = self.pad[1], fx["c"].shape[0]
+        xr, xi = x @ fx["c"].T, x @ fx["s"].T  # (B, M, H, Kx)
+        yr = fy["c"] @ xr - fy["s"] @ xi  # (B, M, Ly, Kx)
+        yi = fy["c"] @ xi + fy["s"] @ xr
+        yr, yi = yr.reshape(-1, m, ly * kx), yi.reshape(-1, m, ly * kx)
+        vr = fv["c"] @ yr - fv["s"] @ yi  # (B, Lv, Ly Kx)
+        vi = fv["c"] @ yi + fv["s"] @ yr
+        pr, pi = vr * sr - vi * si, vr * si + vi * sr
+        qr = fv["gc"] @ pr - fv["gs"] @ pi  # (B, M, Ly Kx)
+        qi = fv["gc"] @ pi + fv["gs"] @ pr
+        qr, qi = qr.reshape(-1, m, ly, kx), qi.reshape(-1, m, ly, kx)
+        rr = fy["gc"] @ qr - fy["gs"] @ qi  # (B, M, H, Kx)
+        ri = fy["gc"] @ qi + fy["gs"] @ qr
+        return rr @ fx["gc"].T + ri @ fx["gs"].T  # (B, M, H, W)
+
     def _fft_apply(self, x: torch.Tensor, kind: str) -> torch.Tensor:
         """``(B, M, H, W)`` -> same, multiplied by a spectrum on the padded grid."""
+        if self.impl == "matmul":
+            return self._matmul_apply(x, kind)
         spec = self._spectrum(kind, x.dtype, x.device)
         f = torch.fft.rfftn(x, s=self.pad, dim=(1, 2, 3))
         out = torch.fft.irfftn(f * spec[None], s=self.pad, dim=(1, 2, 3))
@@ -233,27 +321,31 @@ class LCT(nn.Module):
     def _window(self, tau: torch.Tensor) -> torch.Tensor:
         return tau[:, self.k0:self.k1]
 
-    def _mat(self, mat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        return apply_along_time(mat, x)
+    def _mat(self, name: str, x: torch.Tensor) -> torch.Tensor:
+        if self.impl == "fft":
+            return apply_along_time(getattr(self, name), x)
+        _, n, h, w = x.shape
+        mat = self._dense_get(name, x.dtype, x.device)
+        return (mat @ x.reshape(-1, n, h * w)).reshape(-1, mat.shape[0], h, w)
 
     # ------------------------------------------------------------------ operators
     def A(self, volume: torch.Tensor) -> torch.Tensor:
         """Light-cone model: ``(B, Z, H, W)`` on :attr:`z` -> ``(B, n, H, W)`` window."""
-        g = self._mat(self.unresample_t, volume)
+        g = self._mat("unresample_t", volume)
         g = self._fft_apply(g, "kernel")
-        return self._mat(self.resample_t, g)
+        return self._mat("resample_t", g)
 
     def A_adjoint(self, tau_window: torch.Tensor) -> torch.Tensor:
         """Exact adjoint of :meth:`A`: ``(B, n, H, W)`` window -> ``(B, Z, H, W)``."""
-        g = self._mat(self.resample, tau_window)
+        g = self._mat("resample", tau_window)
         g = self._fft_apply(g, "adjoint")
-        return self._mat(self.unresample, g)
+        return self._mat("unresample", g)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
-        g = self._mat(self.resample, self._window(tau))
+        g = self._mat("resample", self._window(tau))
         g = self._fft_apply(g, "filter")
-        return self._mat(self.unresample, g)
+        return self._mat("unresample", g)
 
 
 def lct(tau: torch.Tensor, scan: Scan, z_range=None, **kwargs) -> torch.Tensor:

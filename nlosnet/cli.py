@@ -144,24 +144,23 @@ def _demo_reconstruct(cap, out: Path, depth, mask) -> None:
           f"{rmse(res.depth):.1f} mm -> {out / 'default_scene_lct.h5'}")
     from nlosnet import zoo
 
-    if zoo.DEFAULT not in zoo.available():
+    onnx_path = zoo.ZOO / f"{zoo.DEFAULT}.onnx"
+    if not onnx_path.exists():
         return
-    import time
+    try:
+        from nlosnet.infer import OnnxModel, infer_files
+    except ImportError as exc:  # pragma: no cover - onnxruntime is a core extra
+        print(f"demo: skipping the shipped model ({exc})")
+        return
+    model = OnnxModel(onnx_path)
+    rec = infer_files(model, [out / "default_scene.h5"], out / "model", png=True,
+                      progress=False)[0]
+    from nlosnet.io.recon import read_reconstruction
 
-    import torch
-
-    from nlosnet.io.recon import write_reconstruction
-
-    model = zoo.load()
-    model.geometry.check(cap)
-    with torch.no_grad():
-        t0 = time.perf_counter()
-        pred = model(cap.to_tensor(batch=True))[0].numpy()
-        dt = time.perf_counter() - t0
-    write_reconstruction(out / "default_scene_model.h5", pred[0], pred[2] > 0, pred[1],
-                         method=f"model:{zoo.DEFAULT}", runtime_s=dt)
-    print(f"demo: model {zoo.DEFAULT} in {dt:.3f} s, depth RMSE on the true mask "
-          f"{rmse(pred[0]):.1f} mm -> {out / 'default_scene_model.h5'}")
+    pred = read_reconstruction(rec["output"])
+    print(f"demo: shipped model {onnx_path.name} (onnxruntime) in "
+          f"{rec['runtime_s'] * 1e3:.1f} ms, depth RMSE on the true mask "
+          f"{rmse(pred['depth']):.1f} mm -> {rec['output']} (+ .png)")
 
 
 def _method_options(args) -> dict:
@@ -204,6 +203,47 @@ def cmd_reconstruct(args) -> int:
                               title=f"{Path(args.capture).name}: {args.method} "
                                     f"({res.runtime_s:.2f} s)")
         print(f"figure -> {args.png}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from nlosnet import zoo
+    from nlosnet.export import export_onnx
+
+    ck = Path(args.checkpoint)
+    if not ck.exists() and args.checkpoint in zoo.available():
+        ck = zoo.ZOO / f"{args.checkpoint}.pt"
+    side = export_onnx(ck, args.out, opset=args.opset, verify=not args.no_verify)
+    par = side.get("parity", {})
+    worst = max(par["max_rel_diff"].values()) if par.get("verified") else None
+    print(f"{ck} ({side['family']}) -> {args.out} ({side['bytes'] / 1e6:.2f} MB, opset "
+          f"{side['opset']}, sha256 {side['sha256'][:12]}) + {args.out}.json"
+          + (f"; onnxruntime vs torch: max difference {worst:.2g} of the output range"
+             if worst is not None else ""))
+    return 0
+
+
+def cmd_infer(args) -> int:
+    from nlosnet.infer import InferError, OnnxModel, infer_files
+
+    if args.png:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise NlosError("--png needs matplotlib (pip install matplotlib)") from None
+    model = OnnxModel(args.model, threads=args.threads)
+    failed = None
+    try:
+        records = infer_files(model, args.captures, args.out, batch=args.batch, png=args.png,
+                              progress=not args.no_progress)
+    except InferError as exc:
+        records, failed = exc.records, exc
+    for r in records:
+        what = "; ".join(r["steps"]) if r["steps"] else "geometry as the model's"
+        cap = r["capture"] + (f"[{r['index']}]" if r["index"] is not None else "")
+        print(f"{cap}: {r['runtime_s'] * 1e3:.1f} ms ({what}) -> {r['output']}")
+    if failed is not None:
+        raise failed
     return 0
 
 
@@ -272,6 +312,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output reconstruction .h5")
     p.add_argument("--png", help="also write a figure (front, top, depth)")
     p.set_defaults(func=cmd_reconstruct)
+
+    p = sub.add_parser("export", help="export a trained model to ONNX (needs torch, onnx)",
+                       description="Export a training checkpoint (or a shipped model's name) "
+                                   "to MODEL.onnx (opset 20, dynamic batch axis, inputs "
+                                   "'transient', outputs 'depth', 'albedo', 'mask_logit') "
+                                   "and the sidecar MODEL.onnx.json (geometry, "
+                                   "normalisation, family, config hash, version, sha256); "
+                                   "checked with onnx.checker and against torch in "
+                                   "onnxruntime; written atomically.")
+    p.add_argument("checkpoint", help="best.pt / last.pt of a run, a .pt of nlosnet/zoo, or "
+                                      "a shipped model's name")
+    p.add_argument("--out", required=True, help="output .onnx (sidecar: OUT.json)")
+    p.add_argument("--opset", type=int, default=20, help="ONNX opset (default 20)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="skip the onnxruntime-vs-torch check")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("infer", help="run an ONNX model on captures (onnxruntime, no torch)",
+                       description="Run an exported model on captures in any supported "
+                                   "format (files, folders, globs; a dataset file gives one "
+                                   "output per sample). A compatible capture is cropped and "
+                                   "binned to the model's geometry (each step is reported); "
+                                   "others are refused. Writes OUT/<capture stem>.h5 (depth, "
+                                   "mask, albedo on the capture's own grid, runtime_s).")
+    p.add_argument("model", help="MODEL.onnx (with MODEL.onnx.json beside it)")
+    p.add_argument("captures", nargs="+", help="capture files, folders or glob patterns")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--png", action="store_true", help="also write OUT/<stem>.png")
+    p.add_argument("--threads", type=int, help="onnxruntime threads (default: one per core)")
+    p.add_argument("--batch", type=int, default=1, help="captures per onnxruntime call")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_infer)
     _plugin_commands(sub)
     return parser
 
@@ -307,6 +379,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nlosnet: interrupted", file=sys.stderr)
         return 130
+    except ImportError as exc:  # an optional dependency missing (a torch-free install)
+        if args.debug:
+            raise
+        print(f"nlosnet {args.command}: error: {exc}: this command needs the full install "
+              f"(pip install nlosnet, or bash scripts/setup.sh)", file=sys.stderr)
+        return EXIT_USAGE
     except (NlosError, OSError, ValueError) as exc:
         if args.debug:
             raise

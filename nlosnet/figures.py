@@ -1,5 +1,6 @@
 """Figures of reconstructions (matplotlib, imported lazily; written atomically).
 
+:func:`maps_figure` draws the depth, albedo and mask maps of a model (no volume).
 :func:`reconstruction_figure` draws three panels: the front view (maximum over depth, the
 wall seen from the hidden side's opposite, x to the right and y up), the top view (maximum
 over y: x to the right, depth up) and the depth map (colour = depth, brightness = albedo,
@@ -74,6 +75,45 @@ def reconstruction_figure(path, volume: np.ndarray, z: np.ndarray, depth: np.nda
            ylabel="y (m)")
     sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
     fig.colorbar(sm, ax=ax, shrink=0.8, label="depth z (m)")
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
+    return path
+
+
+def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
+                sensor_grid: np.ndarray, z_range: tuple[float, float], *, title: str = "",
+                dpi: int = 110) -> Path:
+    """Write a PNG of three maps: depth (dim off the mask), albedo and the mask.
+
+    For reconstructions without a volume (the learned models). ``depth``, ``albedo``,
+    ``mask``: ``(H, W)``; ``sensor_grid``: ``(H, W, 3)`` (m); ``z_range``: the depth colour
+    scale (m).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
+
+    ext = _extent_xy(np.asarray(sensor_grid))
+    m = np.asarray(mask, bool)
+    fig, axes = plt.subplots(1, 3, figsize=(12.5, 4.2), constrained_layout=True)
+    norm = Normalize(vmin=float(z_range[0]), vmax=float(z_range[1]))
+    rgba = plt.get_cmap("viridis")(norm(np.asarray(depth, np.float64)))
+    rgba[..., :3] *= np.where(m, 1.0, 0.2)[..., None]
+    axes[0].imshow(rgba, origin="lower", extent=ext)
+    fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap="viridis"), ax=axes[0], shrink=0.8,
+                 label="depth z (m)")
+    im = axes[1].imshow(np.asarray(albedo, np.float64), origin="lower", extent=ext,
+                        cmap="gray", vmin=0, vmax=1)
+    fig.colorbar(im, ax=axes[1], shrink=0.8, label="albedo")
+    axes[2].imshow(m, origin="lower", extent=ext, cmap="gray", vmin=0, vmax=1)
+    for ax, t in zip(axes, ("depth (dim = off mask)", "albedo", "mask"), strict=True):
+        ax.set(title=t, xlabel="x (m)", ylabel="y (m)")
     if title:
         fig.suptitle(title)
     path = Path(path)

@@ -206,6 +206,47 @@ def test_lct_model_adjoint_dot_product():
     assert _dot_test(lct.A, lct.A_adjoint, x, y) < 1e-12
 
 
+@pytest.mark.parametrize("n,length,real", [(5, 8, False), (5, 9, True), (6, 12, True),
+                                           (7, 7, False)])
+def test_dft_matrices_are_the_fft_and_its_cropped_inverse(n, length, real):
+    from baselines.lct import dft_matrices
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3, n, generator=g, dtype=torch.float64)
+    d = dft_matrices(n, length, real=real)
+    spec = (torch.fft.rfft if real else torch.fft.fft)(x, n=length)
+    assert torch.allclose(x @ d["c"].T, spec.real, atol=1e-12)
+    assert torch.allclose(x @ d["s"].T, spec.imag, atol=1e-12)
+    back = (torch.fft.irfft(spec, n=length) if real else torch.fft.ifft(spec).real)[:, :n]
+    sign = 1 if real else -1  # the real inverse stores its sine negated
+    got = spec.real @ d["gc"].T + sign * (spec.imag @ d["gs"].T)
+    assert torch.allclose(got, back, atol=1e-12) and torch.allclose(got, x, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+def test_lct_matmul_form_equals_the_fft_form(dtype, tol):
+    """impl='matmul' (dense matrices only, what ONNX export uses) is the same operator:
+    forward, A and A_adjoint agree with the FFT form to rounding, and A / A_adjoint stay
+    exact adjoints; gradients flow."""
+    scan = make_scan("confocal", n=7, n_bins=70, dt=0.025)
+    a, b = LCT(scan, (0.2, 0.8)), LCT(scan, (0.2, 0.8), impl="matmul")
+    g = torch.Generator().manual_seed(1)
+    tau = torch.rand(2, 70, 7, 7, generator=g, dtype=dtype)
+    x = torch.rand(2, a.z.numel(), 7, 7, generator=g, dtype=dtype)
+    y = torch.rand(2, a.k1 - a.k0, 7, 7, generator=g, dtype=dtype)
+    for fa, fb, v in ((a, b, tau), (a.A, b.A, x), (a.A_adjoint, b.A_adjoint, y)):
+        ra, rb = fa(v), fb(v)
+        assert rb.dtype == dtype
+        assert float((ra - rb).abs().max() / ra.abs().max()) < tol
+    assert _dot_test(b.A, b.A_adjoint, x.double(), y.double()) < 1e-12
+    assert b.set_impl("fft") is b and b.impl == "fft"
+    with pytest.raises(ValueError, match="impl: expected one of"):
+        b.set_impl("dft")
+    tiny = LCT(make_scan("confocal", n=3, n_bins=24, dt=0.05), (0.2, 0.5), impl="matmul")
+    t = torch.rand(1, 24, 3, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(tiny, (t,), eps=1e-6, atol=1e-8)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("lattice", [True, False])
 def test_bp_adjoint_weighting_is_the_forward_adjoint(kind, lattice):

@@ -14,7 +14,7 @@ from nlosnet.io import read_capture, write_capture
 from conftest import REPO, small_capture
 from foreign import write_stanford, write_ytal, write_zaragoza
 
-SUBCOMMANDS = ["info", "convert", "demo", "reconstruct"]
+SUBCOMMANDS = ["info", "convert", "demo", "reconstruct", "export", "infer"]
 
 
 def run(*args, check=False):

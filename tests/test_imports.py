@@ -29,6 +29,12 @@ def test_reading_and_info_need_no_torch(tmp_path):
     assert "torch" not in mods
 
 
+def test_the_inference_modules_import_no_torch():
+    mods = _modules_after("import nlosnet.infer, nlosnet.models.geometry, nlosnet.io.recon, "
+                          "nlosnet.figures")
+    assert "torch" not in mods and "baselines" not in mods
+
+
 def test_baselines_imports_torch_only():
     mods = _modules_after("import baselines")
     assert "torch" in mods

@@ -230,6 +230,18 @@ def test_early_stopping_and_config_errors(data, tmp_path):
         load(None, ["optim.lr"])
 
 
+def test_an_option_override_keeps_the_files_other_options(data):
+    from train.config import load
+
+    path = REPO / "train" / "configs" / "physics_confocal32.yaml"
+    base = load(path)["model"]["options"]
+    cfg = load(path, ["model.options.base=8", "model.options.norm=batch",
+                      f"data.train={data[0]}"])
+    assert cfg["model"]["options"] == {**base, "base": 8, "norm": "batch"}
+    assert load(path, ['model.options={"planes": 8}'])["model"]["options"] == {**base,
+                                                                              "planes": 8}
+
+
 def test_a_model_refuses_a_capture_of_another_geometry():
     from nlosnet.capture import Capture
     from nlosnet.errors import CaptureError

@@ -34,16 +34,19 @@ class TrainConfigError(ValueError):
     """A config or override that cannot be used; names the key."""
 
 
-def _merge(base: dict, over: dict, path: str = "") -> dict:
+def _merge(base: dict, over: dict, path: str = "", free: bool = False) -> dict:
+    """``over`` merged into ``base`` key by key; unknown keys are errors except inside
+    ``model.options`` (``free``: the model's own keyword arguments), which is merged too, so
+    ``model.options.base=32`` changes one option and keeps the file's others."""
     out = copy.deepcopy(base)
     for k, v in (over or {}).items():
-        if k not in base:
+        if k not in base and not free:
             raise TrainConfigError(f"config key '{path}{k}': unknown; expected one of "
                                    f"{sorted(base)}")
-        if isinstance(base[k], dict) and k != "options":
+        if isinstance(base.get(k), dict) and (k != "options" or isinstance(v, dict)):
             if not isinstance(v, dict):
                 raise TrainConfigError(f"config key '{path}{k}': expected a mapping")
-            out[k] = _merge(base[k], v, f"{path}{k}.")
+            out[k] = _merge(base[k], v, f"{path}{k}.", free or k == "options")
         else:
             out[k] = copy.deepcopy(v)
     return out

@@ -3,7 +3,9 @@
 Writes ``nlosnet/zoo/NAME.pt`` (the best checkpoint's weights, config and geometry; no
 optimizer state; loadable with ``torch.load(..., weights_only=True)``) and ``NAME.json``
 (family, geometry, the resolved config, the run's sidecar, its per-epoch metrics and how to
-reproduce it). :func:`nlosnet.zoo.load` reads them back.
+reproduce it). :func:`nlosnet.zoo.load` reads them back. With ``--onnx`` (the default model
+ships this way) it also exports ``NAME.onnx`` + ``NAME.onnx.json``
+(:func:`nlosnet.export.export_onnx`), which ``nlosnet infer`` and the demo run without torch.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from train.loop import _atomic_bytes, save_torch
 ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 
-def ship(run, name: str, reproduce: str, test_table: str | None = None) -> Path:
+def ship(run, name: str, reproduce: str, test_table: str | None = None,
+         onnx: bool = False) -> Path:
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
@@ -35,6 +38,10 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None) -> Path:
             "parameters": int(sum(v.numel() for v in ck["model"].values()))}
     _atomic_bytes(ZOO / f"{name}.json", json.dumps(card, indent=1).encode())
     _curve_figure(ZOO / f"{name}_curve.png", curve, name)
+    if onnx:
+        from nlosnet.export import export_onnx
+
+        export_onnx(ZOO / f"{name}.pt", ZOO / f"{name}.onnx")
     return ZOO / f"{name}.pt"
 
 
@@ -67,9 +74,10 @@ def main() -> int:
     ap.add_argument("--name", required=True)
     ap.add_argument("--reproduce", required=True, help="the commands that made the run")
     ap.add_argument("--test-table", help="a file with the held-out table to embed")
+    ap.add_argument("--onnx", action="store_true", help="also export NAME.onnx (+ .json)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
-    print(ship(args.run, args.name, args.reproduce, table))
+    print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx))
     return 0
 
 

@@ -5,22 +5,43 @@ from __future__ import annotations
 import torch
 
 
+def _item_mean(t: torch.Tensor, eps: float) -> torch.Tensor:
+    """``(B, ...) -> (B, 1, ...)``: each item's mean, at least ``eps``."""
+    return t.mean(tuple(range(1, t.ndim)), keepdim=True).clamp_min(eps)
+
+
 def normalise_counts(tau: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
     """``log1p(tau / m)`` with ``m`` the item's mean count per bin: invariant to the photon
     budget (a global scale), compressive for the bright near returns, differentiable.
 
     ``tau``: ``(B, T, H, W)``, counts or expected counts (>= 0).
     """
-    m = tau.flatten(1).mean(1).clamp_min(eps).view(-1, *([1] * (tau.ndim - 1)))
-    return torch.log1p(tau.clamp_min(0) / m)
+    return torch.log1p(tau.clamp_min(0) / _item_mean(tau, eps))
 
 
 def scale_counts(tau: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
     """``tau / m`` with ``m`` the item's mean count per bin: invariant to the photon budget and
     still linear in the transient, so a linear reconstruction (LCT) of it keeps its meaning.
     ``tau``: ``(B, T, H, W)``."""
-    m = tau.clamp_min(0).flatten(1).mean(1).clamp_min(eps).view(-1, *([1] * (tau.ndim - 1)))
-    return tau / m
+    return tau / _item_mean(tau.clamp_min(0), eps)
+
+
+def bin_mean(x: torch.Tensor, binning: int) -> torch.Tensor:
+    """``(B, T, H, W) -> (B, T / binning, H, W)``: the mean of each ``binning`` bins."""
+    if binning == 1:
+        return x
+    _, t, h, w = x.shape
+    return x.reshape(-1, t // binning, binning, h, w).sum(2) / binning
+
+
+def lct_inputs(tau: torch.Tensor, binning: int, eps: float = 1e-12):
+    """The two inputs of an LCT model, in one pass over the full-resolution transient:
+    ``normalise_counts(tau)`` ``(B, T, H, W)`` and ``bin_mean(scale_counts(tau), binning)``
+    ``(B, T / binning, H, W)`` (binned before it is scaled: the same numbers, one full-size
+    division fewer; the clamped counts are shared)."""
+    c = tau.clamp_min(0)
+    log_counts = torch.log1p(c / _item_mean(tau, eps))
+    return log_counts, bin_mean(tau, binning) / _item_mean(c, eps)
 
 
 def early_bins(geometry, margin: float = 0.06) -> int:

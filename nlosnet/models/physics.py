@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nlosnet.models.geometry import ModelGeometry
-from nlosnet.models.normalise import early_bins, normalise_counts, scale_counts, subtract_background
+from nlosnet.models.normalise import bin_mean, early_bins, lct_inputs, subtract_background
 from nlosnet.models.unet import (
     MapsHead,
     TemporalEncoder,
@@ -50,14 +50,6 @@ def _binned_lct(g: ModelGeometry, binning: int, planes: int, **kwargs):
     scan = Scan.confocal_wall(g.wall_size, g.n_points, g.n_bins // binning,
                               g.delta_t * binning, g.t_start)
     return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
-
-
-def _bin_mean(x: torch.Tensor, binning: int) -> torch.Tensor:
-    """``(B, T, H, W) -> (B, T / binning, H, W)``: the mean of each ``binning`` bins."""
-    if binning == 1:
-        return x
-    b, t, h, w = x.shape
-    return x.reshape(b, t // binning, binning, h, w).sum(2) / binning
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
@@ -108,7 +100,7 @@ class LCTNet(nn.Module):
 
     def __init__(self, geometry: ModelGeometry, features: int = 1, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
-                 evidence: bool = True, gain: float = 5.0):
+                 evidence: bool = True, gain: float = 5.0, norm: str = "group"):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
         self.binning = int(time_binning)
@@ -118,18 +110,17 @@ class LCTNet(nn.Module):
         self.encode = TemporalEncoder(geometry.n_bins, base * 2)
         self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
         self.net = UNet2D((features + 1) * planes + 1 + base * 2, self.head.channels, base,
-                          levels)
+                          levels, norm)
         self.ev_log = evidence_gain(planes, gain) if evidence else None
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b, t, h, w = tau.shape
         tau = subtract_background(tau, self.k_bg)
-        x = normalise_counts(tau)
-        lin = _bin_mean(scale_counts(tau), self.binning)
+        x, lin = lct_inputs(tau, self.binning)
         profile, bright = point_profiles(self.lct(lin))
         parts = [profile, bright]
         if self.embed is not None:
-            f = self.embed(_bin_mean(x, self.binning))  # (B, F, T', H, W)
+            f = self.embed(bin_mean(x, self.binning))  # (B, F, T', H, W)
             vol = self.lct(f.reshape(b * self.features, -1, h, w))
             parts.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
         raw = self.net(torch.cat(parts + [self.encode(x)], 1))
@@ -191,7 +182,7 @@ class UnrolledLCT(nn.Module):
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b = tau.shape[0]
         tau = subtract_background(tau, self.k_bg)
-        xb = _bin_mean(scale_counts(tau), self.binning)
+        x_log, xb = lct_inputs(tau, self.binning)
         y = xb[:, self.lct.k0:self.lct.k1]
         x = self.lct(xb)
         ax = self.lct.A(x)
@@ -203,5 +194,5 @@ class UnrolledLCT(nn.Module):
             x = x - (eta / self.lipschitz) * self.lct.A_adjoint(self.lct.A(x) - y)
             x = x + reg(x)
         profile, bright = point_profiles(x)
-        raw = self.net(torch.cat([profile, bright, self.encode(normalise_counts(tau))], 1))
+        raw = self.net(torch.cat([profile, bright, self.encode(x_log)], 1))
         return self.head(add_evidence(raw, profile, self.ev_log))

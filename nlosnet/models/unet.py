@@ -14,25 +14,39 @@ from torch import nn
 from nlosnet.models.geometry import ModelGeometry
 from nlosnet.models.normalise import early_bins, normalise_counts, subtract_background
 
+NORMS = ("group", "batch")
 
-def block(cin: int, cout: int) -> nn.Sequential:
-    g = 8 if cout % 8 == 0 else 1
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.GroupNorm(g, cout), nn.SiLU(),
-                         nn.Conv2d(cout, cout, 3, padding=1), nn.GroupNorm(g, cout), nn.SiLU())
+
+def _norm(kind: str, c: int) -> nn.Module:
+    if kind == "batch":
+        return nn.BatchNorm2d(c)
+    return nn.GroupNorm(8 if c % 8 == 0 else 1, c)
+
+
+def block(cin: int, cout: int, norm: str = "group") -> nn.Sequential:
+    """Two 3x3 convolutions, each followed by a normalisation (``norm``: ``'group'``,
+    GroupNorm of 8 groups; ``'batch'``, BatchNorm, folded into the convolution by ONNX
+    Runtime at inference) and SiLU."""
+    if norm not in NORMS:
+        raise ValueError(f"norm: expected one of {NORMS}, got {norm!r}")
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), _norm(norm, cout), nn.SiLU(),
+                         nn.Conv2d(cout, cout, 3, padding=1), _norm(norm, cout), nn.SiLU())
 
 
 class UNet2D(nn.Module):
     """``(B, C_in, H, W) -> (B, C_out, H, W)``; ``levels`` poolings (H, W divisible by
-    ``2**levels``)."""
+    ``2**levels``); ``norm`` as in :func:`block`."""
 
-    def __init__(self, cin: int, cout: int = 3, base: int = 32, levels: int = 3):
+    def __init__(self, cin: int, cout: int = 3, base: int = 32, levels: int = 3,
+                 norm: str = "group"):
         super().__init__()
         chs = [base * 2 ** i for i in range(levels + 1)]
-        self.down = nn.ModuleList([block(cin, chs[0])] +
-                                  [block(chs[i], chs[i + 1]) for i in range(levels)])
+        self.down = nn.ModuleList([block(cin, chs[0], norm)] +
+                                  [block(chs[i], chs[i + 1], norm) for i in range(levels)])
         self.up = nn.ModuleList([nn.ConvTranspose2d(chs[i + 1], chs[i], 2, stride=2)
                                  for i in reversed(range(levels))])
-        self.merge = nn.ModuleList([block(2 * chs[i], chs[i]) for i in reversed(range(levels))])
+        self.merge = nn.ModuleList([block(2 * chs[i], chs[i], norm)
+                                    for i in reversed(range(levels))])
         self.out = nn.Conv2d(chs[0], cout, 1)
         self.pool = nn.MaxPool2d(2)
 
@@ -74,8 +88,10 @@ class MapsHead(nn.Module):
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
         d = max(1, self.depth_bins)
-        if self.depth_bins:
-            depth = (torch.softmax(raw[:, :d], 1) * self.z).sum(1, keepdim=True)
+        if self.depth_bins:  # softmax written out: ONNX Runtime's Softmax over axis 1
+            logit = raw[:, :d]  # transposes and takes ~6x longer
+            e = torch.exp(logit - logit.amax(1, keepdim=True))
+            depth = (e * self.z).sum(1, keepdim=True) / e.sum(1, keepdim=True)
         else:
             depth = self.z_min + (self.z_max - self.z_min) * torch.sigmoid(raw[:, 0:1])
         albedo = torch.sigmoid(raw[:, d:d + 1])
@@ -92,7 +108,7 @@ def point_profiles(vol: torch.Tensor, floor: float = 1e-6) -> tuple[torch.Tensor
     """
     a = vol.abs()
     peak = a.amax(1, keepdim=True)
-    top = peak.flatten(1).amax(1).clamp_min(1e-30).view(-1, 1, 1, 1)
+    top = peak.amax((1, 2, 3), keepdim=True).clamp_min(1e-30)
     return a / peak.clamp_min(1e-30), torch.log(peak / top + floor)
 
 

@@ -1,0 +1,405 @@
+"""Inference with exported models in onnxruntime: numpy, h5py and onnxruntime, no torch.
+
+:class:`OnnxModel` opens ``MODEL.onnx`` with its sidecar ``MODEL.onnx.json`` (written by
+:func:`nlosnet.export.export_onnx`), checks the file against the sidecar's sha256 and the
+graph's input against the sidecar's geometry. :func:`fit_capture` brings a compatible capture
+to the model's geometry (crop the time window, sum bins, sum scan-point blocks) and says what
+it did; anything else is refused with a :class:`~nlosnet.errors.CaptureError` that names the
+field. :func:`infer_files` runs a model over files, folders and globs and writes one
+reconstruction file per capture, ``DIR/<capture stem>.h5``, on the capture's own sensor grid
+(conventions.md).
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nlosnet.errors import CaptureError, NlosError
+
+log = logging.getLogger(__name__)
+
+SIDECAR_KEYS = ("format", "sha256", "family", "geometry", "input", "outputs")
+MAX_MODEL_BYTES = 1 << 30
+MAX_SIDECAR_BYTES = 16 << 20
+CAPTURE_SUFFIXES = (".h5", ".hdf5", ".hdf", ".mat")
+
+
+class ModelFileError(NlosError):
+    """An ONNX model or sidecar that cannot be used; names the file."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_sidecar(path) -> dict:
+    """The sidecar ``MODEL.onnx.json`` of ``path`` (``MODEL.onnx``), checked for its keys."""
+    side = Path(str(path) + ".json")
+    if not side.is_file():
+        raise ModelFileError(f"{side}: missing; an exported model comes with its sidecar "
+                             f"(nlosnet export writes both)")
+    if side.stat().st_size > MAX_SIDECAR_BYTES:
+        raise ModelFileError(f"{side}: larger than {MAX_SIDECAR_BYTES >> 20} MiB")
+    try:
+        data = json.loads(side.read_text())
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ModelFileError(f"{side}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ModelFileError(f"{side}: expected a JSON object")
+    missing = [k for k in SIDECAR_KEYS if k not in data]
+    if missing:
+        raise ModelFileError(f"{side}: field '{missing[0]}' missing (expected "
+                             f"{', '.join(SIDECAR_KEYS)})")
+    if data["format"] != "nlosnet-onnx":
+        raise ModelFileError(f"{side}: field 'format' is {data['format']!r}, expected "
+                             f"'nlosnet-onnx'")
+    return data
+
+
+class OnnxModel:
+    """An exported model in an onnxruntime session.
+
+    Parameters
+    ----------
+    path : path-like
+        ``MODEL.onnx``; ``MODEL.onnx.json`` must lie beside it.
+    threads : int, optional
+        onnxruntime intra-op threads (default: onnxruntime's choice, one per core).
+
+    Attributes
+    ----------
+    geometry : nlosnet.models.geometry.ModelGeometry
+        What the model takes.
+    sidecar : dict
+        The sidecar.
+    """
+
+    def __init__(self, path, threads: int | None = None):
+        from nlosnet.models.geometry import ModelGeometry
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelFileError(f"{self.path}: no such model file")
+        size = self.path.stat().st_size
+        if size > MAX_MODEL_BYTES:
+            raise ModelFileError(f"{self.path}: {size} bytes, larger than the 1 GiB limit")
+        self.sidecar = read_sidecar(self.path)
+        digest = _sha256(self.path)
+        if digest != self.sidecar["sha256"]:
+            raise ModelFileError(f"{self.path}: sha256 {digest[:16]}... does not match its "
+                                 f"sidecar's field 'sha256' {str(self.sidecar['sha256'])[:16]}"
+                                 f"... (the file was changed, truncated or replaced)")
+        try:
+            self.geometry = ModelGeometry.from_dict(self.sidecar["geometry"])
+        except TypeError as exc:
+            raise ModelFileError(f"{self.path}.json: field 'geometry' invalid ({exc})") from None
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise ModelFileError("onnxruntime is not installed: pip install onnxruntime") \
+                from None
+        opts = ort.SessionOptions()
+        if threads:
+            if int(threads) < 1:
+                raise ModelFileError(f"threads: expected >= 1, got {threads}")
+            opts.intra_op_num_threads = int(threads)
+            opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(self.path), opts,
+                                                providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types
+            raise ModelFileError(f"{self.path}: not a loadable ONNX model "
+                                 f"({str(exc).splitlines()[0][:200]})") from None
+        inputs = self.session.get_inputs()
+        g = self.geometry
+        want = [g.n_bins, g.n_points, g.n_points]
+        if len(inputs) != 1 or list(inputs[0].shape[1:]) != want:
+            got = [(i.name, i.shape) for i in inputs]
+            raise ModelFileError(f"{self.path}: graph input {got} does not match the "
+                                 f"sidecar's geometry (batch, {want})")
+        self.input_name = inputs[0].name
+        self.output_names = [o.name for o in self.session.get_outputs()]
+        missing = [n for n in self.sidecar["outputs"].get("names", []) if n not in
+                   self.output_names]
+        if missing:
+            raise ModelFileError(f"{self.path}: graph has no output {missing[0]!r} (sidecar "
+                                 f"field 'outputs')")
+        self.run(np.zeros((1, *want), np.float32))  # warm-up: first-call allocations
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    def run(self, batch: np.ndarray) -> dict[str, np.ndarray]:
+        """``(B, T, H, W)`` counts -> ``{'depth', 'albedo', 'mask_logit'}``, each ``(B, H, W)``."""
+        x = np.ascontiguousarray(batch, dtype=np.float32)
+        if x.ndim == 3:
+            x = x[None]
+        want = (self.geometry.n_bins, self.geometry.n_points, self.geometry.n_points)
+        if x.ndim != 4 or x.shape[1:] != want:
+            raise CaptureError(f"expected (B, {', '.join(map(str, want))}), got {x.shape}",
+                               field="transient")
+        outs = self.session.run(self.output_names, {self.input_name: x})
+        return dict(zip(self.output_names, outs, strict=True))
+
+
+# ---------------------------------------------------------------------- adapting captures
+@dataclass
+class Fitted:
+    """A capture brought to a model's geometry."""
+
+    transient: np.ndarray  # (T, H, W) float32
+    space_factor: int = 1  # scan-point blocks summed (maps are repeated back)
+    steps: list[str] = field(default_factory=list)
+
+
+def _ratio(a: float, b: float, tol: float = 1e-6) -> int | None:
+    """``a / b`` when it is a positive integer (to ``tol``), else ``None``."""
+    r = a / b
+    k = int(round(r))
+    return k if k >= 1 and abs(r - k) <= tol * max(1.0, r) else None
+
+
+def fit_capture(cap, geometry, source=None) -> Fitted:
+    """Bring ``cap`` (a :class:`~nlosnet.capture.Capture`) to ``geometry``.
+
+    Allowed: a time window that covers the model's (cropped to it, bins aligned), bins
+    an integer fraction of the model's (summed), and a scan of the same wall region at an
+    integer multiple of the model's points per side (``f x f`` blocks summed; the maps come
+    back on the capture's grid). Anything else raises :class:`CaptureError` naming the field.
+    """
+    from nlosnet.grids import wall_grid
+
+    g = geometry
+    src = source or cap.source
+    if cap.kind != g.kind:
+        raise CaptureError(f"this model takes {g.kind} captures, got {cap.kind}", file=src,
+                           field="kind")
+    steps: list[str] = []
+    k = _ratio(g.delta_t, cap.delta_t)
+    if k is None:
+        raise CaptureError(f"bin width {cap.delta_t:g} m; this model takes {g.delta_t:g} m or "
+                           f"an integer fraction of it", file=src, field="delta_t")
+    t_end = g.t_start + g.n_bins * g.delta_t
+    eps = 1e-6 * max(1.0, abs(t_end))
+    if cap.t_start > g.t_start + eps or cap.t_end < t_end - eps:
+        raise CaptureError(f"time window [{cap.t_start:.4g}, {cap.t_end:.4g}) m of path; this "
+                           f"model needs [{g.t_start:.4g}, {t_end:.4g}) m covered",
+                           file=src, field="t_start")
+    off = (g.t_start - cap.t_start) / cap.delta_t
+    k0 = int(round(off))
+    if abs(off - k0) > 1e-4:
+        raise CaptureError(f"bins start at {cap.t_start:g} m, not on the model's bin edges "
+                           f"(t_start {g.t_start:g} m, width {g.delta_t:g} m)", file=src,
+                           field="t_start")
+    n_fine = g.n_bins * k
+    tr = np.asarray(cap.transient)
+    if k0 or tr.shape[0] != k0 + n_fine:
+        steps.append(f"time cropped to bins [{k0}, {k0 + n_fine}) of {tr.shape[0]} "
+                     f"([{g.t_start:.4g}, {t_end:.4g}) m)")
+    tr = tr[k0:k0 + n_fine].astype(np.float64 if k > 1 else np.float32, copy=False)
+    if k > 1:
+        tr = tr.reshape(g.n_bins, k, *tr.shape[1:]).sum(1)
+        steps.append(f"{k} bins of {cap.delta_t:g} m summed into each {g.delta_t:g} m bin")
+    h, w = tr.shape[1:]
+    f = _ratio(h, g.n_points) if h == w else None
+    grid = np.asarray(cap.sensor_grid_xyz, np.float64)
+    want = wall_grid(g.wall_size, g.n_points * f) if f else None
+    err = (float(np.abs(grid - want).max()) if want is not None and grid.shape == want.shape
+           else float("inf"))
+    if err > 1e-3 * g.wall_size / (g.n_points * (f or 1)):
+        raise CaptureError(f"this model takes a {g.wall_size:g} m x {g.wall_size:g} m wall "
+                           f"region centred at the origin, scanned at {g.n_points}x"
+                           f"{g.n_points} (or a multiple) pixel centres; the capture's "
+                           f"{h}x{w} grid spans x [{grid[..., 0].min():.3g}, "
+                           f"{grid[..., 0].max():.3g}] m, y [{grid[..., 1].min():.3g}, "
+                           f"{grid[..., 1].max():.3g}] m", file=src, field="sensor_grid_xyz")
+    if f > 1:
+        tr = tr.reshape(g.n_bins, g.n_points, f, g.n_points, f).sum((2, 4))
+        steps.append(f"{f}x{f} scan points summed into each of {g.n_points}x{g.n_points}; "
+                     f"maps repeated back to {h}x{w}")
+    tr = np.ascontiguousarray(tr, dtype=np.float32)
+    if not np.isfinite(tr).all():
+        raise CaptureError("contains NaN or Inf", file=src, field="transient")
+    return Fitted(tr, f, steps)
+
+
+# ---------------------------------------------------------------------- files
+@dataclass
+class Item:
+    """One capture to run: a file, or one sample of a dataset file."""
+
+    path: Path
+    index: int | None = None
+
+    @property
+    def stem(self) -> str:
+        return self.path.stem if self.index is None else f"{self.path.stem}_{self.index:05d}"
+
+
+def expand_inputs(specs) -> list[Item]:
+    """Files, folders (their capture files, sorted) and globs -> the captures to run; a
+    dataset file gives one item per sample."""
+    from nlosnet.io import DatasetFile, detect_format
+
+    paths: list[Path] = []
+    for spec in specs:
+        p = Path(spec)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir()
+                           if q.is_file() and q.suffix.lower() in CAPTURE_SUFFIXES)
+            if not found:
+                raise CaptureError(f"no capture files ({', '.join(CAPTURE_SUFFIXES)}) in "
+                                   f"this folder", file=p)
+            paths += found
+        elif any(c in str(spec) for c in "*?["):
+            found = sorted(Path(q) for q in glob.glob(str(spec), recursive=True)
+                           if Path(q).is_file())
+            if not found:
+                raise CaptureError("no file matches this pattern", file=spec)
+            paths += found
+        else:
+            paths.append(p)
+    items: list[Item] = []
+    for p in paths:
+        if detect_format(p) == "nlosnet-dataset":
+            with DatasetFile(p) as ds:
+                items += [Item(p, i) for i in range(len(ds))]
+        else:
+            items.append(Item(p))
+    seen: dict[str, Path] = {}
+    for it in items:
+        if it.stem in seen and seen[it.stem] != it.path:
+            raise CaptureError(f"two inputs would both write '{it.stem}.h5' ({seen[it.stem]} "
+                               f"and {it.path}); run them into different --out folders",
+                               file=it.path)
+        seen[it.stem] = it.path
+    return items
+
+
+def _read(item: Item):
+    from nlosnet.io import read_capture
+
+    return read_capture(item.path, index=item.index or 0)
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        enabled = False
+        tqdm = None
+    if not enabled:
+        class _Null:
+            def update(self, n=1):
+                pass
+
+            def close(self):
+                pass
+
+        return _Null()
+    import sys
+
+    return tqdm(total=total, desc=desc, file=sys.stderr, dynamic_ncols=True)
+
+
+class InferError(NlosError):
+    """Some captures were refused; ``records`` holds those that were written."""
+
+    def __init__(self, message: str, records: list[dict]):
+        super().__init__(message)
+        self.records = records
+
+
+def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = False,
+                progress: bool = True) -> list[dict]:
+    """Run ``model`` over captures and write ``out/<stem>.h5`` (and ``.png``) for each.
+
+    Returns one record per capture: ``capture``, ``output``, ``steps`` (what was done to fit
+    it), ``runtime_s`` (the onnxruntime call's wall time per capture of its batch). A capture
+    that cannot be read or fitted is skipped, the others are written, and then
+    :class:`InferError` lists the refused ones (with the records of those written).
+    """
+    from nlosnet.io.recon import write_reconstruction
+
+    if int(batch) < 1:
+        raise NlosError(f"--batch: expected >= 1, got {batch}")
+    items = expand_inputs(specs)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    records: list[dict] = []
+    refused: list[str] = []
+    bar = _progress(len(items), progress, "infer")
+    try:
+        for start in range(0, len(items), int(batch)):
+            chunk, caps, fits = [], [], []
+            for it in items[start:start + int(batch)]:
+                try:
+                    cap = _read(it)
+                    fit = fit_capture(cap, model.geometry, source=str(it.path))
+                except CaptureError as exc:
+                    log.error("%s", exc)
+                    refused.append(str(exc))
+                    bar.update(1)
+                    continue
+                chunk.append(it)
+                caps.append(cap)
+                fits.append(fit)
+            if not chunk:
+                continue
+            x = np.stack([f.transient for f in fits])
+            t0 = time.perf_counter()
+            res = model.run(x)
+            dt = (time.perf_counter() - t0) / len(chunk)
+            for j, (it, cap, fit) in enumerate(zip(chunk, caps, fits, strict=True)):
+                rec = _write_one(model, it, cap, fit, {k: v[j] for k, v in res.items()}, dt,
+                                 out, png, write_reconstruction)
+                records.append(rec)
+                bar.update(1)
+    finally:
+        bar.close()
+    if refused:
+        more = f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""
+        raise InferError(f"{len(refused)} of {len(items)} captures refused, "
+                         f"{len(records)} written: {refused[0]}{more}", records)
+    return records
+
+
+def _write_one(model, it, cap, fit, res, dt, out, png, write_reconstruction) -> dict:
+    f = fit.space_factor
+
+    def up(a):
+        return np.repeat(np.repeat(a, f, 0), f, 1) if f > 1 else a
+
+    depth, albedo = up(res["depth"]), up(res["albedo"])
+    mask = up(res["mask_logit"] > 0)
+    path = out / f"{it.stem}.h5"
+    meta = {"model": model.name, "model_sha256": model.sidecar["sha256"],
+            "family": model.sidecar["family"], "capture": it.path.name,
+            "capture_index": it.index, "capture_format": cap.metadata.get("format"),
+            "fitted": fit.steps}
+    write_reconstruction(path, depth, mask, albedo, method=f"onnx:{model.name}",
+                         runtime_s=dt, metadata=meta)
+    rec = {"capture": str(it.path), "index": it.index, "output": str(path),
+           "steps": fit.steps, "runtime_s": dt}
+    if png:
+        from nlosnet.figures import maps_figure
+
+        rec["png"] = str(maps_figure(out / f"{it.stem}.png", depth, albedo, mask,
+                                     cap.sensor_grid_xyz, (model.geometry.z_min,
+                                                           model.geometry.z_max),
+                                     title=f"{it.stem}: {model.name} ({dt * 1e3:.1f} ms)"))
+    return rec

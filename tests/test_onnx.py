@@ -1,0 +1,298 @@
+"""ONNX export and onnxruntime inference: parity with torch for every family, the sidecar,
+clear errors (corrupted file, hash mismatch, wrong geometry), captures fitted to the model's
+geometry and maps back on their own grid, and an inference path that never imports torch.
+
+Models here are tiny (8 x 8 scans, 64 bins, untrained), except the shipped-model checks.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from nlosnet.models import MODELS, ModelGeometry, build_model
+
+from conftest import REAL_DATA, REPO
+
+onnx = pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+
+GEOM = ModelGeometry(wall_size=0.8, n_points=8, n_bins=64, delta_t=0.03, z_min=0.3,
+                     z_max=0.9)
+TINY = {"unet": {"base": 8, "levels": 2, "depth_bins": 8, "evidence": True},
+        "physics": {"base": 8, "levels": 2, "planes": 8, "norm": "batch"},
+        "unrolled": {"base": 8, "levels": 2, "planes": 8, "iterations": 2}}
+PARITY = 1e-4  # max |onnxruntime - torch| relative to each output's range (float32)
+
+
+def _checkpoint(path, family, seed=0, geometry=GEOM):
+    torch.manual_seed(seed)
+    model = build_model(family, geometry, **TINY[family]).eval()
+    if family == "physics":  # non-trivial BatchNorm statistics, as after training
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+    cfg = {"model": {"family": family, "options": TINY[family]}, "seed": seed}
+    torch.save({"model": model.state_dict(), "config": json.dumps(cfg),
+                "geometry": json.dumps(geometry.to_dict())}, path)
+    return model
+
+
+def _capture(geometry=GEOM, factor=1, bin_div=1, extra_bins=0, seed=0):
+    """A confocal capture of two patches rendered by the forward model, Poisson noise; a scan
+    ``factor`` times finer, bins ``bin_div`` times narrower, ``extra_bins`` more bins."""
+    from baselines import ThreeBounceOperator, VoxelGrid
+    from nlosnet.capture import Capture
+    from nlosnet.grids import wall_grid
+
+    g = geometry
+    n = g.n_points * factor
+    grid = wall_grid(g.wall_size, n)
+    c = grid[0, :, 0]
+    zs = np.linspace(g.z_min + 0.05, g.z_max - 0.05, 6)
+    vox = VoxelGrid(torch.as_tensor(c), torch.as_tensor(c), torch.as_tensor(zs))
+    rho = torch.zeros(1, 6, n, n, dtype=torch.float64)
+    rho[0, 1, n // 4:n // 2, n // 4:n // 2] = 1.0
+    rho[0, 4, n // 2:3 * n // 4, n // 2:n] = 0.6
+    dt = g.delta_t / bin_div
+    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox,
+                             g.n_bins * bin_div + extra_bins, dt)
+    y = op.A(rho)[0].numpy()
+    y = y / y.sum(0).mean() * 1e3 + 0.01
+    counts = np.random.default_rng(seed).poisson(y).astype(np.float32)
+    return Capture(transient=counts, kind="confocal", sensor_grid_xyz=grid, delta_t=dt)
+
+
+def _rel_diff(ref: np.ndarray, got: np.ndarray) -> float:
+    rng = float(np.ptp(ref)) or 1.0
+    return float(np.abs(got - ref).max() / rng)
+
+
+def _run_cli(*args, env=None):
+    cmd = [sys.executable, "-m", "nlosnet.cli", *map(str, args)]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=300,
+                          env={**os.environ, "PYTHONWARNINGS": "ignore", **(env or {})})
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """family -> (torch model, .onnx path, sidecar), exported through the CLI."""
+    d = tmp_path_factory.mktemp("onnx")
+    out = {}
+    for family in sorted(MODELS):
+        model = _checkpoint(d / f"{family}.pt", family)
+        proc = _run_cli("export", d / f"{family}.pt", "--out", d / f"{family}.onnx")
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "onnxruntime vs torch" in proc.stdout
+        side = json.loads((d / f"{family}.onnx.json").read_text())
+        out[family] = (model, d / f"{family}.onnx", side)
+    return out
+
+
+@pytest.mark.parametrize("family", sorted(MODELS))
+def test_export_matches_torch_in_onnxruntime(exported, family):
+    from nlosnet.export import OUTPUTS, sha256_file
+
+    model, path, side = exported[family]
+    onnx.checker.check_model(str(path), full_check=True)
+    proto = onnx.load(str(path))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert meta["nlosnet.family"] == family
+    assert json.loads(meta["nlosnet.geometry"]) == GEOM.to_dict()
+    assert proto.opset_import[0].version >= 18
+    assert side["sha256"] == sha256_file(path) and side["family"] == family
+    assert side["geometry"] == GEOM.to_dict() and len(side["config_sha256"]) == 64
+    assert side["parity"]["verified"] and side["package_version"]
+    assert side["normalisation"]["background_bins"] == 18
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [i.name for i in sess.get_inputs()] == ["transient"]
+    assert [o.name for o in sess.get_outputs()] == list(OUTPUTS)
+    gen = torch.Generator().manual_seed(1)
+    inputs = {"random": torch.rand(3, 64, 8, 8, generator=gen) * 5,  # a batch of 3: dynamic
+              "rendered": torch.from_numpy(np.stack([_capture(seed=s).transient
+                                                     for s in range(2)]))}
+    for what, x in inputs.items():
+        with torch.no_grad():
+            ref = model(x).numpy()
+        got = sess.run(None, {"transient": x.numpy()})
+        for i, name in enumerate(OUTPUTS):
+            assert got[i].shape == (x.shape[0], 8, 8)
+            assert _rel_diff(ref[:, i], got[i]) <= PARITY, (what, name)
+
+
+def test_export_fails_naming_the_operator_and_writes_nothing(tmp_path, monkeypatch):
+    """An LCT layer left in its FFT form cannot go through the TorchScript exporter: the
+    error names the operator, and neither the .onnx nor its sidecar is left behind."""
+    from nlosnet import export
+    from nlosnet.export import ExportError, export_onnx
+
+    _checkpoint(tmp_path / "p.pt", "physics")
+    monkeypatch.setattr(export, "set_lct_impl", lambda model, impl: [])
+    with pytest.raises(ExportError, match=r"operator .*aten::fft_rfftn.* is not supported"):
+        export_onnx(tmp_path / "p.pt", tmp_path / "p.onnx")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.pt"]
+    proc = _run_cli("export", tmp_path / "missing.pt", "--out", tmp_path / "m.onnx")
+    assert proc.returncode == 2 and "missing.pt: no such checkpoint" in proc.stderr
+
+
+def test_infer_fits_captures_and_writes_maps_on_their_own_grid(exported, tmp_path):
+    """A capture scanned twice as finely, with bins half as wide and a longer window is
+    cropped and binned (each step reported), and its maps come back at 16 x 16; folders,
+    globs, dataset files and --batch work; the maps equal a direct onnxruntime run."""
+    from nlosnet.infer import OnnxModel, fit_capture
+    from nlosnet.io import write_capture
+    from nlosnet.io.nlosnet_h5 import write_dataset
+    from nlosnet.io.recon import read_reconstruction
+
+    _, path, _ = exported["physics"]
+    src = tmp_path / "in"
+    fine = _capture(factor=2, bin_div=2, extra_bins=20)
+    write_capture(src / "fine.h5", fine)
+    write_capture(src / "plain.h5", _capture(seed=3))
+    cap = _capture(seed=4)
+    n = 3
+    write_dataset(tmp_path / "set.h5", cap, np.stack([cap.transient] * n),
+                  np.zeros((n, 8, 8)), np.zeros((n, 8, 8), bool), np.zeros((n, 8, 8)),
+                  seeds=list(range(n)), scene_specs=[{}] * n)
+    out = tmp_path / "out"
+    proc = _run_cli("infer", path, src, str(tmp_path / "se*.h5"), "--out", out, "--png",
+                    "--batch", "2", "--threads", "1", "--no-progress")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "time cropped to bins [0, 128) of 148" in proc.stdout
+    assert "2 bins of 0.015 m summed" in proc.stdout and "2x2 scan points summed" in proc.stdout
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(["fine.h5", "fine.png", "plain.h5", "plain.png",
+                            *[f"set_{i:05d}{e}" for i in range(n) for e in (".h5", ".png")]])
+    rec = read_reconstruction(out / "fine.h5")
+    assert rec["depth"].shape == rec["mask"].shape == (16, 16)
+    assert rec["method"] == "onnx:physics.onnx" and rec["runtime_s"] > 0
+    assert rec["metadata"]["fitted"] and rec["metadata"]["model_sha256"]
+    model = OnnxModel(path)
+    fit = fit_capture(fine, model.geometry)
+    direct = model.run(fit.transient)["depth"][0]
+    np.testing.assert_allclose(rec["depth"][::2, ::2], direct, atol=1e-6)  # batch 2 vs 1
+    np.testing.assert_array_equal(rec["depth"][::2, ::2], rec["depth"][1::2, 1::2])
+    same = [read_reconstruction(out / f"set_{i:05d}.h5")["depth"] for i in range(n)]
+    np.testing.assert_allclose(same[0], same[2], atol=1e-6)  # batch of 2, then of 1
+
+
+def test_infer_errors_are_clear_and_exit_non_zero(exported, tmp_path):
+    import shutil
+
+    from nlosnet.io import write_capture
+
+    _, path, side = exported["unet"]
+    good = tmp_path / "good.h5"
+    write_capture(good, _capture())
+    cases = {}
+    # a corrupted model with a sidecar that matches it: onnxruntime refuses the bytes
+    bad = tmp_path / "corrupt.onnx"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 3:len(data) // 3 + 4096] = b"\xff" * 4096
+    bad.write_bytes(bytes(data[: len(data) // 2]))
+    from nlosnet.export import sha256_file
+
+    (tmp_path / "corrupt.onnx.json").write_text(json.dumps({**side,
+                                                            "sha256": sha256_file(bad)}))
+    cases["corrupt"] = (bad, good, "corrupt.onnx: not a loadable ONNX model")
+    # a model whose bytes do not match its sidecar's sha256
+    swapped = tmp_path / "swapped.onnx"
+    shutil.copy(exported["physics"][1], swapped)
+    shutil.copy(str(path) + ".json", str(swapped) + ".json")
+    cases["hash"] = (swapped, good, "does not match its sidecar's field 'sha256'")
+    nosc = tmp_path / "nosidecar.onnx"
+    shutil.copy(path, nosc)
+    cases["sidecar"] = (nosc, good, "nosidecar.onnx.json: missing")
+    # a capture of another wall region, and one whose window is too short
+    wide = tmp_path / "wide.h5"
+    from nlosnet.grids import wall_grid
+
+    cap = _capture()
+    write_capture(wide, cap.replace(sensor_grid_xyz=wall_grid(2.0, 8)))
+    cases["geometry"] = (path, wide, "field 'sensor_grid_xyz': this model takes a 0.8 m")
+    short = tmp_path / "short.h5"
+    write_capture(short, cap.replace(transient=cap.transient[:40]))
+    cases["window"] = (path, short, "field 't_start': time window [0, 1.2) m")
+    odd = tmp_path / "odd.h5"
+    write_capture(odd, cap.replace(delta_t=0.02))
+    cases["bins"] = (path, odd, "field 'delta_t': bin width 0.02 m")
+    for name, (model, capture, message) in cases.items():
+        proc = _run_cli("infer", model, capture, "--out", tmp_path / name, "--no-progress")
+        assert proc.returncode == 2, (name, proc.stderr)
+        assert message in proc.stderr, (name, proc.stderr)
+        assert "Traceback" not in proc.stderr
+        assert not (tmp_path / name / f"{capture.stem}.h5").exists()
+    # one refused capture among good ones: the good ones are written, the exit is non-zero
+    proc = _run_cli("infer", path, good, wide, "--out", tmp_path / "mixed", "--no-progress")
+    assert proc.returncode == 2 and "1 of 2 captures refused, 1 written" in proc.stderr
+    assert (tmp_path / "mixed" / "good.h5").exists()
+    assert not (tmp_path / "mixed" / "wide.h5").exists()
+
+
+def test_inference_never_imports_torch(exported, tmp_path):
+    """nlosnet infer with torch made unimportable: it runs, and torch is never loaded."""
+    from nlosnet.io import write_capture
+
+    _, path, _ = exported["unrolled"]
+    write_capture(tmp_path / "c.h5", _capture())
+    code = ("import sys; sys.modules['torch'] = None\n"  # any 'import torch' raises
+            "from nlosnet.cli import main\n"
+            f"rc = main(['infer', {str(path)!r}, {str(tmp_path / 'c.h5')!r}, '--out', "
+            f"{str(tmp_path / 'out')!r}, '--no-progress'])\n"
+            "heavy = [m for m in ('torch', 'baselines', 'kornia', 'scipy', 'skimage') "
+            "if sys.modules.get(m) is not None]\n"
+            "print('imported:', heavy); sys.exit(rc or (1 if heavy else 0))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
+    assert "imported: []" in proc.stdout
+    assert (tmp_path / "out" / "c.h5").exists()
+
+
+def test_the_shipped_onnx_model_matches_its_checkpoint():
+    """nlosnet/zoo/<default>.onnx: its sidecar's hash, and parity with the .pt on random
+    counts and on the demo scene (and on the real captures, when present)."""
+    from nlosnet import zoo
+    from nlosnet.default_scene import render_scene
+    from nlosnet.infer import OnnxModel
+
+    path = zoo.ZOO / f"{zoo.DEFAULT}.onnx"
+    model = OnnxModel(path, threads=2)
+    torch_model = zoo.load()
+    assert model.geometry == torch_model.geometry
+    assert model.sidecar["family"] == torch_model.family
+    inputs = [torch.poisson(torch.full((2, 256, 32, 32), 0.2)),
+              render_scene(photons_per_point=1e3).to_tensor(batch=True)]
+    inputs += _real_inputs()
+    for x in inputs:
+        with torch.no_grad():
+            ref = torch_model(x).numpy()
+        got = model.run(x.numpy())
+        for i, name in enumerate(("depth", "albedo", "mask_logit")):
+            assert _rel_diff(ref[:, i], got[name]) <= PARITY, name
+
+
+def _real_inputs():
+    """The real Stanford captures' counts binned to 32 x 32 x 256 (as model inputs: their
+    geometry differs, so this checks the numerics on real count statistics only)."""
+    if not REAL_DATA.is_dir():
+        return []
+    from nlosnet.io import read_capture
+
+    out = []
+    for p in sorted(REAL_DATA.glob("*.mat")):
+        cap = read_capture(p)
+        tr = np.asarray(cap.transient, np.float64)
+        t, h, w = tr.shape
+        fy, fx = h // 32, w // 32
+        tr = tr[:, :32 * fy, :32 * fx].reshape(t, 32, fy, 32, fx).sum((2, 4))
+        ft = max(1, t // 256)
+        tr = tr[:256 * ft].reshape(-1, ft, 32, 32).sum(1)[:256]
+        tr = np.pad(tr, ((0, 256 - tr.shape[0]), (0, 0), (0, 0)))
+        out.append(torch.from_numpy(tr.astype(np.float32))[None])
+    return out
