@@ -137,7 +137,8 @@ class OnnxModel:
         if missing:
             raise ModelFileError(f"{self.path}: graph has no output {missing[0]!r} (sidecar "
                                  f"field 'outputs')")
-        self.run(np.zeros((1, *want), np.float32))  # warm-up: first-call allocations
+        for _ in range(2):  # warm-up: first-call allocations, so runtime_s is steady
+            self.run(np.zeros((1, *want), np.float32))
 
     @property
     def name(self) -> str:
