@@ -26,6 +26,7 @@ from pathlib import Path
 
 from nlosnet._version import __version__
 from nlosnet.errors import NlosError
+from nlosnet.infer import sha256_file
 from nlosnet.io.atomic import atomic_path
 
 log = logging.getLogger(__name__)
@@ -38,14 +39,6 @@ FORMAT = "nlosnet-onnx"
 
 class ExportError(NlosError):
     """A model that cannot be exported; names the operator when the exporter does."""
-
-
-def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def config_hash(config: dict) -> str:
@@ -278,8 +271,6 @@ def _dedupe_constants(proto) -> int:
     """Merge ``Constant`` nodes that hold the same tensor (the tracer writes a copy of a
     cached matrix at each use: the LCT's spectrum would be stored four times per layer);
     returns the number removed."""
-    import hashlib
-
     graph = proto.graph
     first: dict[str, str] = {}
     rename: dict[str, str] = {}

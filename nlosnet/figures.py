@@ -16,6 +16,19 @@ import numpy as np
 from nlosnet.io.atomic import atomic_path
 
 
+def _save(fig, path, title: str, dpi: int) -> Path:
+    """Title, write atomically as PNG, close; returns the path."""
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
+    return path
+
+
 def _extent_xy(grid: np.ndarray) -> list[float]:
     xs, ys = grid[0, :, 0], grid[:, 0, 1]
     dx = (xs[-1] - xs[0]) / max(1, len(xs) - 1) if len(xs) > 1 else 1.0
@@ -75,13 +88,7 @@ def reconstruction_figure(path, volume: np.ndarray, z: np.ndarray, depth: np.nda
            ylabel="y (m)")
     sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
     fig.colorbar(sm, ax=ax, shrink=0.8, label="depth z (m)")
-    if title:
-        fig.suptitle(title)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format="png")
-    plt.close(fig)
-    return path
+    return _save(fig, path, title, dpi)
 
 
 def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
@@ -114,10 +121,4 @@ def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
     axes[2].imshow(m, origin="lower", extent=ext, cmap="gray", vmin=0, vmax=1)
     for ax, t in zip(axes, ("depth (dim = off mask)", "albedo", "mask"), strict=True):
         ax.set(title=t, xlabel="x (m)", ylabel="y (m)")
-    if title:
-        fig.suptitle(title)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format="png")
-    plt.close(fig)
-    return path
+    return _save(fig, path, title, dpi)

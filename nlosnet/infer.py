@@ -36,7 +36,8 @@ class ModelFileError(NlosError):
     """An ONNX model or sidecar that cannot be used; names the file."""
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path) -> str:
+    """Hex sha256 of a file's bytes (read in 1 MiB chunks)."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -96,7 +97,7 @@ class OnnxModel:
         if size > MAX_MODEL_BYTES:
             raise ModelFileError(f"{self.path}: {size} bytes, larger than the 1 GiB limit")
         self.sidecar = read_sidecar(self.path)
-        digest = _sha256(self.path)
+        digest = sha256_file(self.path)
         if digest != self.sidecar["sha256"]:
             raise ModelFileError(f"{self.path}: sha256 {digest[:16]}... does not match its "
                                  f"sidecar's field 'sha256' {str(self.sidecar['sha256'])[:16]}"
