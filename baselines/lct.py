@@ -95,10 +95,11 @@ def apply_along_time(mat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     ``O(m n H W)``; differentiable in ``x``.
     """
     b, n, h, w = x.shape
-    flat = x.permute(1, 0, 2, 3).reshape(n, b * h * w)
     m = mat.to(device=x.device, dtype=x.dtype)
-    out = torch.sparse.mm(m, flat) if m.is_sparse else m @ flat
-    return out.reshape(-1, b, h, w).permute(1, 0, 2, 3)
+    if not m.is_sparse:  # a batched product; reshapes free of the batch size (ONNX export)
+        return (m @ x.reshape(-1, n, h * w)).reshape(-1, m.shape[0], h, w)
+    flat = x.permute(1, 0, 2, 3).reshape(n, b * h * w)
+    return torch.sparse.mm(m, flat).reshape(-1, b, h, w).permute(1, 0, 2, 3)
 
 
 def _sparse(mat: torch.Tensor) -> torch.Tensor:
@@ -272,11 +273,9 @@ class LCT(nn.Module):
     def _dense_get(self, name: str, dt: torch.dtype, device) -> torch.Tensor:
         key = (name, dt, str(device))
         if key not in self._dense:
-            if name.startswith("spec_"):
-                spec = self._spectrum(name[5:], dt, device)
-                lv = self.pad[0]
-                self._dense[key] = (spec.real.reshape(lv, -1).to(dt),
-                                                        spec.imag.reshape(lv, -1).to(dt))
+            if name.startswith("spec_"):  # (Lv, Ly Kx) real and imaginary parts
+                spec = self._spectrum(name[5:], dt, device).reshape(self.pad[0], -1)
+                self._dense[key] = (spec.real, spec.imag)
             elif name.startswith("dft_"):
                 axis = int(name[4:])
                 n = (self.m, *self.hw)[axis]
@@ -322,11 +321,10 @@ class LCT(nn.Module):
         return tau[:, self.k0:self.k1]
 
     def _mat(self, name: str, x: torch.Tensor) -> torch.Tensor:
-        if self.impl == "fft":
-            return apply_along_time(getattr(self, name), x)
-        _, n, h, w = x.shape
-        mat = self._dense_get(name, x.dtype, x.device)
-        return (mat @ x.reshape(-1, n, h * w)).reshape(-1, mat.shape[0], h, w)
+        """A resampling matrix along time: sparse for ``'fft'``, dense for ``'matmul'``."""
+        mat = (getattr(self, name) if self.impl == "fft"
+               else self._dense_get(name, x.dtype, x.device))
+        return apply_along_time(mat, x)
 
     # ------------------------------------------------------------------ operators
     def A(self, volume: torch.Tensor) -> torch.Tensor:

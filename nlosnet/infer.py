@@ -181,15 +181,15 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
     Allowed: a time window that covers the model's (cropped to it, bins aligned), bins
     an integer fraction of the model's (summed), and a scan of the same wall region at an
     integer multiple of the model's points per side (``f x f`` blocks summed; the maps come
-    back on the capture's grid). Anything else raises :class:`CaptureError` naming the field.
+    back on the capture's grid). The capture's own methods do the work
+    (:meth:`~nlosnet.capture.Capture.crop_time`, ``bin_time``, ``bin_space``) and
+    :meth:`ModelGeometry.check` (at the capture's scan resolution) refuses the rest; anything
+    else raises :class:`CaptureError` naming the field.
     """
-    from nlosnet.grids import wall_grid
+    import dataclasses
 
     g = geometry
     src = source or cap.source
-    if cap.kind != g.kind:
-        raise CaptureError(f"this model takes {g.kind} captures, got {cap.kind}", file=src,
-                           field="kind")
     steps: list[str] = []
     k = _ratio(g.delta_t, cap.delta_t)
     if k is None:
@@ -207,36 +207,23 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
         raise CaptureError(f"bins start at {cap.t_start:g} m, not on the model's bin edges "
                            f"(t_start {g.t_start:g} m, width {g.delta_t:g} m)", file=src,
                            field="t_start")
-    n_fine = g.n_bins * k
-    tr = np.asarray(cap.transient)
-    if k0 or tr.shape[0] != k0 + n_fine:
-        steps.append(f"time cropped to bins [{k0}, {k0 + n_fine}) of {tr.shape[0]} "
+    n_fine, n_all = g.n_bins * k, cap.n_bins
+    if k0 or n_all != n_fine:  # half-bin margins: the window's own bins, whatever the rounding
+        half = cap.delta_t / 2
+        cap = cap.crop_time(g.t_start + half, t_end - half)
+        steps.append(f"time cropped to bins [{k0}, {k0 + n_fine}) of {n_all} "
                      f"([{g.t_start:.4g}, {t_end:.4g}) m)")
-    tr = tr[k0:k0 + n_fine].astype(np.float64 if k > 1 else np.float32, copy=False)
     if k > 1:
-        tr = tr.reshape(g.n_bins, k, *tr.shape[1:]).sum(1)
-        steps.append(f"{k} bins of {cap.delta_t:g} m summed into each {g.delta_t:g} m bin")
-    h, w = tr.shape[1:]
-    f = _ratio(h, g.n_points) if h == w else None
-    grid = np.asarray(cap.sensor_grid_xyz, np.float64)
-    want = wall_grid(g.wall_size, g.n_points * f) if f else None
-    err = (float(np.abs(grid - want).max()) if want is not None and grid.shape == want.shape
-           else float("inf"))
-    if err > 1e-3 * g.wall_size / (g.n_points * (f or 1)):
-        raise CaptureError(f"this model takes a {g.wall_size:g} m x {g.wall_size:g} m wall "
-                           f"region centred at the origin, scanned at {g.n_points}x"
-                           f"{g.n_points} (or a multiple) pixel centres; the capture's "
-                           f"{h}x{w} grid spans x [{grid[..., 0].min():.3g}, "
-                           f"{grid[..., 0].max():.3g}] m, y [{grid[..., 1].min():.3g}, "
-                           f"{grid[..., 1].max():.3g}] m", file=src, field="sensor_grid_xyz")
+        cap = cap.bin_time(k)
+        steps.append(f"{k} bins of {cap.delta_t / k:g} m summed into each {g.delta_t:g} m bin")
+    h, w = cap.grid_shape
+    f = (_ratio(h, g.n_points) if h == w else None) or 1
+    dataclasses.replace(g, n_points=g.n_points * f).check(cap, source=src)
     if f > 1:
-        tr = tr.reshape(g.n_bins, g.n_points, f, g.n_points, f).sum((2, 4))
+        cap = cap.bin_space(f)
         steps.append(f"{f}x{f} scan points summed into each of {g.n_points}x{g.n_points}; "
                      f"maps repeated back to {h}x{w}")
-    tr = np.ascontiguousarray(tr, dtype=np.float32)
-    if not np.isfinite(tr).all():
-        raise CaptureError("contains NaN or Inf", file=src, field="transient")
-    return Fitted(tr, f, steps)
+    return Fitted(np.ascontiguousarray(cap.transient, dtype=np.float32), f, steps)
 
 
 # ---------------------------------------------------------------------- files
@@ -335,8 +322,6 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
     that cannot be read or fitted is skipped, the others are written, and then
     :class:`InferError` lists the refused ones (with the records of those written).
     """
-    from nlosnet.io.recon import write_reconstruction
-
     if int(batch) < 1:
         raise NlosError(f"--batch: expected >= 1, got {batch}")
     items = expand_inputs(specs)
@@ -368,7 +353,7 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
             dt = (time.perf_counter() - t0) / len(chunk)
             for j, (it, cap, fit) in enumerate(zip(chunk, caps, fits, strict=True)):
                 rec = _write_one(model, it, cap, fit, {k: v[j] for k, v in res.items()}, dt,
-                                 out, png, write_reconstruction)
+                                 out, png)
                 records.append(rec)
                 bar.update(1)
     finally:
@@ -380,7 +365,9 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
     return records
 
 
-def _write_one(model, it, cap, fit, res, dt, out, png, write_reconstruction) -> dict:
+def _write_one(model, it, cap, fit, res, dt, out, png) -> dict:
+    from nlosnet.io.recon import write_reconstruction
+
     f = fit.space_factor
 
     def up(a):

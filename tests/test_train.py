@@ -303,7 +303,14 @@ def test_the_shipped_models_load_and_describe_themselves():
 
 
 def test_input_helpers_keep_the_transient_linear_and_find_each_points_peak():
-    from nlosnet.models.normalise import early_bins, scale_counts, subtract_background
+    from nlosnet.models.normalise import (
+        bin_mean,
+        early_bins,
+        lct_inputs,
+        normalise_counts,
+        scale_counts,
+        subtract_background,
+    )
     from nlosnet.models.unet import MapsHead, add_evidence, evidence_gain, point_profiles
 
     g = ModelGeometry()  # 2 z_min = 0.6 m of path, less 0.06 m: bins [0, 54) are empty
@@ -317,6 +324,10 @@ def test_input_helpers_keep_the_transient_linear_and_find_each_points_peak():
     torch.testing.assert_close(scale_counts(7.0 * signal), scale_counts(signal))
     torch.testing.assert_close(scale_counts(signal) * signal.mean((1, 2, 3), keepdim=True),
                                signal)
+    noisy = subtract_background(signal + bg, 8)  # some values below zero
+    log_counts, binned = lct_inputs(noisy, 4)  # the models' one-pass form of the two inputs
+    torch.testing.assert_close(log_counts, normalise_counts(noisy))
+    torch.testing.assert_close(binned, bin_mean(scale_counts(noisy), 4))
     vol = torch.rand(2, 5, 3, 3, generator=gen, dtype=torch.float64)
     vol[0, :, 0, 0] = 0  # an empty point: zero profile, finite brightness
     prof, bright = point_profiles(-vol)
