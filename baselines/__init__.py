@@ -11,6 +11,10 @@ nothing from :mod:`nlosnet`.
   f-k migration (:class:`FK`), normal moveout for non-confocal data
   (:func:`to_confocal`), and one entry point for all (:class:`Reconstructor`,
   :func:`reconstruct`, method names in :data:`METHODS`);
+- iterative inversion of the linear model (:mod:`baselines.iterative`: :func:`cgls`,
+  :func:`sart`, :func:`admm` with non-negativity, L1 and 3-D TV; as layers in
+  :mod:`baselines.iterative_methods`: :class:`IterativeReconstruction` on the light-cone form
+  :class:`LightConeOperator` for confocal data or the general operator otherwise);
 - maps from a volume: :func:`volume_maps`.
 """
 
@@ -29,6 +33,8 @@ from baselines.geometry import (
     time_crop,
     wall_grid,
 )
+from baselines.iterative import SolveInfo, admm, cgls, sart
+from baselines.iterative_methods import IterativeReconstruction, LightConeOperator
 from baselines.lct import LCT, lct
 from baselines.maps import Maps, volume_maps
 from baselines.methods import METHODS, Reconstructor, reconstruct
@@ -38,6 +44,12 @@ from baselines.phasor import RSD, PhasorBackProjection, phasor_backprojection, r
 __all__ = [
     "FK",
     "KINDS",
+    "IterativeReconstruction",
+    "LightConeOperator",
+    "SolveInfo",
+    "admm",
+    "cgls",
+    "sart",
     "LCT",
     "METHODS",
     "RSD",

@@ -205,6 +205,7 @@ class LCT(nn.Module):
         frac = overlap_matrix(d_edges ** 2, v_edges)  # (M, n) over v intervals
         d_c = (d_edges[:-1] + d_edges[1:]) / 2
         resample = frac * (d_c[None, :] / dv) * v_c[:, None] ** ((2 * p - 1) / 2)
+        self.register_buffer("v_centres", v_c, persistent=False)  # (M,) the v (= u) grid
         self.register_buffer("resample", _sparse(resample), persistent=False)  # (M, n)
         self.register_buffer("resample_t", _sparse(resample.T), persistent=False)
         # output depth planes

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import torch
 
 #: The power of the field amplitude that each method's volume holds.
-MAP_POWER = {"bp": 1, "fbp": 1, "pf": 1, "rsd": 1, "lct": 1, "fk": 2}
+MAP_POWER = {"bp": 1, "fbp": 1, "pf": 1, "rsd": 1, "lct": 1, "fk": 2, "cgls": 1, "sart": 1,
+             "admm": 1}
 
 
 @dataclass

@@ -2,7 +2,10 @@
 
 Method names (``conventions.md``, issue notes): ``bp`` plain back-projection, ``fbp``
 Laplacian / LoG-filtered BP with attenuation compensation, ``pf`` Morlet (phasor)-filtered
-BP, ``rsd`` fast phasor-field RSD, ``lct`` light-cone transform, ``fk`` f-k migration.
+BP, ``rsd`` fast phasor-field RSD, ``lct`` light-cone transform, ``fk`` f-k migration, and
+the iterative solvers of the linear model ``cgls``, ``sart`` and ``admm``
+(:mod:`baselines.iterative_methods`: the light-cone form for confocal captures, the general
+three-bounce operator otherwise).
 
 Every method maps a batched transient to a volume ``(B, Z, H', W')`` on depth planes
 :attr:`Reconstructor.z`, on the capture's own sensor grid (``H' = H``, ``W' = W``) unless
@@ -21,11 +24,13 @@ from baselines.backprojection import BackProjection
 from baselines.filters import VOLUME_FILTERS, filter_volume
 from baselines.fk import FK
 from baselines.geometry import RegularAxes, Scan, VoxelGrid
+from baselines.iterative_methods import DEFAULTS as ITERATIVE_DEFAULTS
+from baselines.iterative_methods import SOLVERS, IterativeReconstruction
 from baselines.lct import LCT
 from baselines.nmo import resample_lateral, to_confocal
 from baselines.phasor import RSD, PhasorBackProjection
 
-METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *SOLVERS)
 
 _OPTIONS = {
     "bp": {"weighting", "wall_cosines", "skip_empty"},
@@ -34,6 +39,7 @@ _OPTIONS = {
     "rsd": {"wavelength", "cycles", "pad"},
     "lct": {"snr", "lct_method", "oversample"},
     "fk": {"amplitude"},
+    **{m: set(ITERATIVE_DEFAULTS[m]) for m in SOLVERS},
 }
 
 
@@ -146,6 +152,14 @@ class Reconstructor(nn.Module):
             return
         if self.xy_upsample != 1:
             raise ValueError(f"xy_upsample: {method} reconstructs on the scan grid; use 1")
+        if method in SOLVERS and scan.kind == "single_laser":
+            # the general three-bounce operator on voxels under the scan points
+            n = depth_planes or default_depth_planes(zr, scan.delta_t)
+            self.voxels = lateral_voxels(scan, plane_centres(zr, n))
+            self.core = IterativeReconstruction(method, scan, zr, voxels=self.voxels,
+                                                radiometry=radiometry, **options)
+            self.register_buffer("z", self.core.z.clone(), persistent=False)
+            return
         conf = scan
         needs_nmo = (scan.kind != "confocal" and method in ("lct", "fk")) or \
             scan.kind == "exhaustive"
@@ -163,6 +177,9 @@ class Reconstructor(nn.Module):
             z = plane_centres(zr, n)
             self.core = RSD(conf, z, wavelength=options.get("wavelength"),
                             cycles=options.get("cycles", 4.0), pad=options.get("pad", 2))
+        elif method in SOLVERS:  # confocal (or exhaustive through NMO): light-cone form
+            self.core = IterativeReconstruction(method, conf, zr, z=z, radiometry=radiometry,
+                                                **options)
         elif method == "lct":
             self.core = LCT(conf, zr, z=z, snr=options.get("snr", 10.0), radiometry=radiometry,
                             method=options.get("lct_method", "wiener"),

@@ -90,9 +90,12 @@ class PhasorBackProjection(nn.Module):
         ph = morlet_filter(tau, self.scan.delta_t, self.wavelength, self.cycles, dim=1)
         cdt = torch.complex128 if tau.dtype == torch.float64 else torch.complex64
         v = self.bp(ph.to(cdt))  # one complex gather per term instead of two real ones
-        # tiny floor: the magnitude's gradient is 0, not NaN, where a voxel gets no signal
+        # tiny floor: the magnitude's gradient is 0, not NaN, where a voxel gets no signal;
+        # subtracting its root keeps a voxel without signal at exactly 0 (a zero capture
+        # gives a zero volume, not a uniform 1e-19 that normalises to a full mask)
         mag2 = v.real ** 2 + v.imag ** 2
-        return torch.sqrt(mag2 + torch.finfo(mag2.dtype).tiny).to(tau.dtype)
+        tiny = torch.finfo(mag2.dtype).tiny
+        return (torch.sqrt(mag2 + tiny) - tiny ** 0.5).to(tau.dtype)
 
 
 # ---------------------------------------------------------------------------- RSD

@@ -123,7 +123,30 @@ def cmd_demo(args) -> int:
     status = cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=0))
     if not args.no_reconstruct:
         _demo_reconstruct(cap, out, depth, mask)
+    if not args.no_reconstruct and not args.no_report:
+        status = status or _demo_report(out)
     return status
+
+
+def _demo_report(out: Path) -> int:
+    """The demo's closing report: ``nlosnet eval`` (registered by the ``eval`` package
+    through the ``nlosnet.commands`` entry point, so nlosnet does not import it) on the
+    demo scenes, every classical method and the shipped model with default settings."""
+    from nlosnet.default_scene import DEMO_SCENES, write_demo_dataset
+
+    parser = build_parser()
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs or "eval" not in subs[0].choices:  # pragma: no cover - eval not installed
+        print("demo: no report (the eval subcommand is not installed)")
+        return 0
+    args = parser.parse_args(
+        ["eval", "--data", str(out / "demo_scenes.h5"), "--out", str(out / "report"),
+         "--defaults-only", "--noise-n", "2", "--photons", "1e2,1e4,1e6", "--jitter",
+         "0,240", "--figures", str(len(DEMO_SCENES)), "--fresh", "--no-progress"])
+    path = write_demo_dataset(out / "demo_scenes.h5")
+    print(f"\ndemo: report on the {len(DEMO_SCENES)} demo scenes ({path}): every classical "
+          f"method and the shipped model, default settings")
+    return int(args.func(args) or 0)
 
 
 def _demo_reconstruct(cap, out: Path, depth, mask) -> None:
@@ -178,6 +201,13 @@ def _method_options(args) -> dict:
         if m not in ("pf", "rsd"):
             raise NlosError("--wavelength applies to --method pf and rsd only")
         opts["wavelength"] = args.wavelength
+    for name in ("iterations", "warm_start"):
+        val = getattr(args, name)
+        if val is not None:
+            if m not in ("cgls", "sart", "admm"):
+                raise NlosError(f"--{name.replace('_', '-')} applies to --method cgls, sart "
+                                f"and admm only")
+            opts[name] = val
     return opts
 
 
@@ -264,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "total counts of a capture in any supported format.")
     p.add_argument("file", help="capture file (nlosnet, y-tal, Zaragoza HDF5, Stanford .mat)")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.add_argument("--iterations", type=int, help="cgls/sart/admm: most iterations")
+    p.add_argument("--warm-start", choices=("none", "lct", "fk"),
+                   help="cgls/sart/admm: start from the LCT or f-k solution (confocal)")
     p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
     p.set_defaults(func=cmd_info)
 
@@ -272,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "nlosnet's HDF5 format (atomically).")
     p.add_argument("input", help="capture file in any supported format")
     p.add_argument("output", help="output .h5 file")
+    p.add_argument("--iterations", type=int, help="cgls/sart/admm: most iterations")
+    p.add_argument("--warm-start", choices=("none", "lct", "fk"),
+                   help="cgls/sart/admm: start from the LCT or f-k solution (confocal)")
     p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
     p.set_defaults(func=cmd_convert)
 
@@ -282,6 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo", help="output folder (default: demo)")
     p.add_argument("--photons", type=float, default=1e4,
                    help="mean expected counts per scan point (default 1e4)")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip the closing evaluation report (nlosnet eval on the demo scenes)")
     p.add_argument("--no-reconstruct", action="store_true",
                    help="only render: skip the LCT and model reconstructions")
     p.set_defaults(func=cmd_demo)
@@ -292,9 +330,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "Direct light is gated and the depth range chosen from "
                                    "the capture when not given.")
     p.add_argument("capture", help="capture file in any supported format")
-    p.add_argument("--method", required=True, choices=("bp", "fbp", "pf", "rsd", "lct", "fk"),
+    p.add_argument("--method", required=True,
+                   choices=("bp", "fbp", "pf", "rsd", "lct", "fk", "cgls", "sart", "admm"),
                    help="bp back-projection, fbp filtered BP, pf phasor (Morlet) BP, rsd fast "
-                        "phasor RSD, lct light-cone transform, fk f-k migration")
+                        "phasor RSD, lct light-cone transform, fk f-k migration; iterative "
+                        "least squares: cgls (Tikhonov), sart, admm (non-negativity, L1, 3-D "
+                        "TV)")
     p.add_argument("--zmin", type=float, help="nearest depth (m; default from the capture)")
     p.add_argument("--zmax", type=float, help="farthest depth (m; default: what the time "
                                               "window reaches)")
@@ -307,6 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fbp: volume filter (default laplacian)")
     p.add_argument("--wavelength", type=float, help="pf/rsd: wavelength (m; default twice "
                                                    "the scan spacing)")
+    p.add_argument("--iterations", type=int, help="cgls/sart/admm: most iterations")
+    p.add_argument("--warm-start", choices=("none", "lct", "fk"),
+                   help="cgls/sart/admm: start from the LCT or f-k solution (confocal)")
     p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
     p.add_argument("--no-volume", action="store_true", help="do not store the volume")
     p.add_argument("--out", required=True, help="output reconstruction .h5")

@@ -154,3 +154,49 @@ def render_scene(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG,
         "wall_region_m": [[-half, half], [-half, half]],
     }
     return tmpl.replace(transient=y.astype(np.float32), metadata=meta)
+
+
+#: The demo's scenes (rectangles parallel to the wall, as :data:`DEFAULT_SCENE`): the
+#: default scene first, then three more that spread over the depth range.
+DEMO_SCENES = {
+    "default": DEFAULT_SCENE,
+    "bars": ((-0.40, -0.22, -0.35, 0.35, 0.45, 0.8), (-0.08, 0.10, -0.35, 0.35, 0.70, 0.7),
+             (0.24, 0.42, -0.35, 0.35, 1.00, 0.9)),
+    "letter_l": ((-0.30, -0.14, -0.30, 0.30, 0.90, 0.9), (-0.14, 0.20, -0.30, -0.14, 0.90, 0.9),
+                 (0.10, 0.30, 0.10, 0.30, 0.40, 0.5)),
+    "far_panel": ((-0.25, 0.25, -0.20, 0.25, 1.10, 1.0),),
+}
+
+
+def write_demo_dataset(path, photons_per_point: float = 1e4, seed: int = 0,
+                       config: CaptureConfig = DEFAULT_CONFIG):
+    """The demo's scenes as a dataset file (stacked layout of ``conventions.md``).
+
+    Each scene of :data:`DEMO_SCENES` is rendered by :func:`render_scene` (noise-free, scaled
+    to ``photons_per_point`` expected counts per scan point) into ``transient_clean``;
+    ``transient`` holds Poisson counts of it (``numpy.random.default_rng(seed)``), and the
+    exact ground truth comes from :func:`scene_ground_truth`.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from nlosnet.io.nlosnet_h5 import write_dataset
+
+    rng = np.random.default_rng(seed)
+    clean, noisy, gts, specs = [], [], [], []
+    for name, rects in DEMO_SCENES.items():
+        cap = render_scene(rects, config, photons_per_point=photons_per_point)
+        clean.append(cap.transient)
+        noisy.append(rng.poisson(np.clip(cap.transient, 0, None)).astype(np.float32))
+        gts.append(scene_ground_truth(rects, config))
+        specs.append({"name": name, "rectangles": [list(r) for r in rects]})
+    depth, mask, albedo = (np.stack(a) for a in zip(*gts, strict=True))
+    return write_dataset(
+        path, config.template(), np.stack(noisy), depth, mask, albedo,
+        seeds=[seed] * len(specs), scene_specs=specs,
+        extra={"transient_clean": np.stack(clean)},
+        metadata={"made_by": "nlosnet.default_scene.write_demo_dataset", "seed": seed,
+                  "photons_per_point": photons_per_point,
+                  "noise": "Poisson counts of the rendered transient (no jitter, no "
+                           "background)"})

@@ -33,7 +33,7 @@ from nlosnet.errors import CaptureError
 
 log = logging.getLogger(__name__)
 
-METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", "cgls", "sart", "admm")
 DEFAULT_MAX_BINS = 512
 DEFAULT_MASK_FRACTION = 0.25
 

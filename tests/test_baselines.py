@@ -445,7 +445,7 @@ def test_clear_errors():
     with pytest.raises(TypeError, match="floating"):
         rec(torch.zeros(1, 50, 8, 8, dtype=torch.int64))
     with pytest.raises(ValueError, match="method: expected one of"):
-        Reconstructor("sart", scan)
+        Reconstructor("art", scan)
     with pytest.raises(ValueError, match=r"lct: unknown option\(s\) \['sigma'\]"):
         Reconstructor("lct", scan, sigma=2)
     with pytest.raises(ValueError, match="z_range"):
@@ -471,7 +471,8 @@ def test_clear_errors():
 def test_method_lists_agree_with_the_cli():
     from nlosnet.reconstruct import METHODS as CLI_METHODS
 
-    assert tuple(CLI_METHODS) == tuple(METHODS) == ("bp", "fbp", "pf", "rsd", "lct", "fk")
+    assert tuple(CLI_METHODS) == tuple(METHODS) == ("bp", "fbp", "pf", "rsd", "lct", "fk",
+                                                    "cgls", "sart", "admm")
 
 
 def test_time_crop_switch_only_changes_cost():

@@ -14,7 +14,7 @@ from nlosnet.io import read_capture, write_capture
 from conftest import REPO, small_capture
 from foreign import write_stanford, write_ytal, write_zaragoza
 
-SUBCOMMANDS = ["info", "convert", "demo", "reconstruct", "export", "infer"]
+SUBCOMMANDS = ["info", "convert", "demo", "reconstruct", "export", "infer", "eval", "stress"]
 
 
 def run(*args, check=False):
@@ -143,7 +143,7 @@ def test_errors_are_one_clear_line(tmp_path, case):
 
 
 def test_demo_renders_and_summarises(tmp_path):
-    proc = run("demo", "--out", tmp_path / "demo", check=True)
+    proc = run("demo", "--out", tmp_path / "demo", "--no-report", check=True)
     assert "kind:          confocal" in proc.stdout
     cap = read_capture(tmp_path / "demo" / "default_scene.h5")
     assert cap.transient.shape == (256, 32, 32)

@@ -68,7 +68,7 @@ def test_depth_range_ends_where_the_signal_does():
 
 def test_errors_name_the_field(default_capture):
     with pytest.raises(CaptureError, match="unknown method"):
-        reconstruct_capture(default_capture, "sart")
+        reconstruct_capture(default_capture, "art")
     with pytest.raises(CaptureError, match="dtype"):
         reconstruct_capture(default_capture, "lct", dtype="float16")
     with pytest.raises(CaptureError, match="zmin/zmax"):

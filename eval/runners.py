@@ -1,0 +1,168 @@
+"""Run one method (classical or a model file) on a capture with one setting.
+
+Every runner maps a :class:`~nlosnet.capture.Capture` to depth, albedo and mask maps on the
+capture's own grid, and times the whole way from the capture in memory to the maps
+(pre-binning, the reconstruction's set-up and run, or fitting the capture to a model and the
+model's forward pass). Classical methods go through
+:func:`nlosnet.reconstruct.reconstruct_capture` exactly as ``nlosnet reconstruct`` runs them;
+models through onnxruntime (``.onnx``, as ``nlosnet infer``) or torch (``.pt``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from eval.settings import CLASSICAL, SettingsError, is_model
+
+SHIPPED = "shipped"  # alias of the shipped default model's ONNX file
+
+
+@dataclass
+class Output:
+    """Maps ``(H, W)`` on the capture's grid and the wall time (s)."""
+
+    depth: np.ndarray
+    albedo: np.ndarray
+    mask: np.ndarray
+    seconds: float
+    z: np.ndarray | None = None  # depth planes of a classical reconstruction
+
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.depth).all() and np.isfinite(self.albedo).all())
+
+
+def resolve_method(name: str) -> str:
+    """A method name as given on the command line: a classical name, a model file, or
+    ``shipped`` (the shipped default model's ``.onnx``)."""
+    if name == SHIPPED:
+        from nlosnet import zoo
+
+        return str(zoo.ZOO / f"{zoo.DEFAULT}.onnx")
+    if name in CLASSICAL:
+        return name
+    if is_model(name):
+        if not Path(name).is_file():
+            raise SettingsError(f"{name}: no such model file")
+        return str(Path(name))
+    raise SettingsError(f"unknown method {name!r}; expected one of {CLASSICAL}, "
+                        f"{SHIPPED!r} or a model file (.onnx, .pt)")
+
+
+def method_key(method: str) -> str:
+    """How a method is keyed in results: its name, or a model by its file name."""
+    return Path(method).name if is_model(method) else method
+
+
+def _pre_bin(cap, setting: dict):
+    """Apply ``time_binning`` / ``space_binning``; returns the capture and the space factor."""
+    k = int(setting.get("time_binning", 1))
+    f = int(setting.get("space_binning", 1))
+    if k > 1:
+        cap = cap.bin_time(k)
+    if f > 1:
+        h, w = cap.grid_shape
+        if h < 2 * f or w < 2 * f:
+            raise SettingsError(f"space_binning {f}: the {h}x{w} scan is too small")
+        cap = cap.bin_space(f)
+    return cap, f
+
+
+def repeat_back(a: np.ndarray, f: int, shape: tuple[int, int]) -> np.ndarray:
+    """Repeat a map ``f`` times along both axes and pad (edge values) to ``shape``."""
+    if f == 1 and a.shape == tuple(shape):
+        return a
+    r = np.repeat(np.repeat(a, f, axis=0), f, axis=1)[: shape[0], : shape[1]]
+    ph, pw = shape[0] - r.shape[0], shape[1] - r.shape[1]
+    if ph or pw:
+        r = np.pad(r, ((0, ph), (0, pw)), mode="edge")
+    return r
+
+
+class ClassicalRunner:
+    """One of ``bp, fbp, pf, rsd, lct, fk`` through ``reconstruct_capture``."""
+
+    kind = "classical"
+
+    def __init__(self, method: str):
+        if method not in CLASSICAL:
+            raise SettingsError(f"unknown classical method {method!r}")
+        self.method = self.key = method
+
+    def __call__(self, cap, setting: dict) -> Output:
+        from nlosnet.reconstruct import reconstruct_capture
+
+        opts = {k: v for k, v in setting.items() if k not in ("space_binning", "time_binning")}
+        shape = cap.grid_shape
+        t0 = time.perf_counter()
+        c, f = _pre_bin(cap, setting)
+        res = reconstruct_capture(c, self.method, **opts)
+        dt = time.perf_counter() - t0
+        return Output(repeat_back(res.depth, f, shape), repeat_back(res.albedo, f, shape),
+                      repeat_back(res.mask, f, shape), dt, res.z)
+
+
+class ModelRunner:
+    """A model file: ``.onnx`` in onnxruntime (torch-free) or a ``.pt`` checkpoint in torch.
+
+    The capture is fitted to the model's geometry by :func:`nlosnet.infer.fit_capture`
+    (crop, bin, block-sum) or refused with a :class:`~nlosnet.errors.CaptureError`.
+    """
+
+    kind = "model"
+
+    def __init__(self, path: str, threads: int | None = None):
+        self.path = Path(path)
+        self.key = method_key(str(path))
+        self.threads = threads
+        if self.path.suffix == ".onnx":
+            from nlosnet.infer import OnnxModel
+
+            self.onnx = OnnxModel(self.path, threads=threads)
+            self.geometry = self.onnx.geometry
+        else:
+            import torch
+
+            from nlosnet.models import load_checkpoint
+
+            self.onnx = None
+            self.torch_model = load_checkpoint(self.path)
+            self.geometry = self.torch_model.geometry
+            if threads:
+                torch.set_num_threads(int(threads))
+
+    def _forward(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.onnx is not None:
+            out = self.onnx.run(x[None])
+            return out["depth"][0], out["albedo"][0], out["mask_logit"][0]
+        import torch
+
+        with torch.no_grad():
+            p = self.torch_model(torch.as_tensor(x)[None])[0].numpy()
+        return p[0], p[1], p[2]
+
+    def __call__(self, cap, setting: dict) -> Output:
+        from nlosnet.infer import fit_capture
+
+        if setting.get("threads") not in (None, self.threads):
+            raise SettingsError(f"{self.key}: threads is fixed when the model is loaded")
+        shape = cap.grid_shape
+        t0 = time.perf_counter()
+        c, f0 = _pre_bin(cap, setting)
+        fit = fit_capture(c, self.geometry)
+        depth, albedo, logit = self._forward(fit.transient)
+        dt = time.perf_counter() - t0
+        f = f0 * fit.space_factor
+        return Output(repeat_back(np.asarray(depth, np.float32), f, shape),
+                      repeat_back(np.asarray(albedo, np.float32), f, shape),
+                      repeat_back(np.asarray(logit) > 0, f, shape), dt)
+
+
+def make_runner(method: str, setting: dict | None = None):
+    """The runner of a resolved method name (models are loaded once per ``threads``)."""
+    if is_model(method):
+        return ModelRunner(method, threads=(setting or {}).get("threads"))
+    return ClassicalRunner(method)
