@@ -3,6 +3,7 @@
 Run::
 
     .venv/bin/python bench/bench_baselines.py [--repeats 5] [--ytal-python PY] [--quick]
+    .venv/bin/python bench/bench_baselines.py --methods lct cgls sart admm --no-skip-table
 
 Captures: the built-in default scene (``nlosnet.default_scene``: a T at 0.55 m and a square at
 0.85 m) rendered by the forward model, blurred by the 60 ps detector jitter and Poisson
@@ -54,6 +55,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+ITERATIVE = ("cgls", "sart", "admm")  # issue 8's solvers: rows on request (--methods)
 YTAL_NEAREST = {"bp": "bp", "fbp": "fbp", "pf": "fbp", "rsd": "pf", "lct": "fk", "fk": "fk"}
 Z_RANGE = (0.3, 1.2)
 CASES = {
@@ -227,7 +229,10 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=max(1, os.cpu_count() or 1))
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--methods", nargs="+", default=list(METHODS),
+                    choices=(*METHODS, *ITERATIVE),
+                    help="default: the six non-iterative methods; add cgls sart admm for "
+                         "the iterative solvers' rows")
     ap.add_argument("--ytal-python", default=os.environ.get("NLOSNET_YTAL_PYTHON"),
                     help="interpreter with y-tal installed (env NLOSNET_YTAL_PYTHON)")
     ap.add_argument("--ytal-repeats", type=int, default=2)
@@ -327,8 +332,8 @@ def main() -> int:
             for k2, method, variant, r in rows:
                 if k2 != key or variant or "error" in r:
                     continue
-                ym = YTAL_NEAREST[method]
-                entry = yt.get(ym)
+                ym = YTAL_NEAREST.get(method)
+                entry = yt.get(ym) if ym else None
                 if entry is None:
                     continue
                 need = 20 if method in ("bp", "fbp", "pf") else 5

@@ -98,8 +98,8 @@ def _plt():
 
 def _colours(methods):
     plt = _plt()
-    cmap = plt.get_cmap("tab10")
-    return {m: cmap(i % 10) for i, m in enumerate(methods)}
+    cmap = plt.get_cmap("tab10" if len(methods) <= 10 else "tab20")
+    return {m: cmap(i % cmap.N) for i, m in enumerate(methods)}
 
 
 def time_error_figure(results: dict, path) -> Path | None:

@@ -84,8 +84,9 @@ def test_cgls_objective_and_residual_decrease_monotonically(scene):
 
 def test_cgls_recovers_a_volume_of_its_own_model(scene):
     """Noise-free data made by the light-cone operator itself: the relative error of the
-    volume falls with the iterations and ends below 0.3 (the kernel's near-null space at high
-    spatial frequencies is what remains), and the depth map is exact."""
+    volume falls with the iterations (measured: 0.33 after 20, 0.12 after 200, 0.05 after
+    1000) and is below 0.15 after 200 (the kernel's near-null space at high spatial
+    frequencies is what converges last), and the depth map is exact."""
     _, op, _, _, _ = scene
     m, (h, w) = op.lct.m, op.lct.hw
     xt = torch.zeros(1, m, h, w, dtype=torch.float64)
@@ -97,7 +98,7 @@ def test_cgls_recovers_a_volume_of_its_own_model(scene):
     for its in (20, 200):
         x, info = cgls(A, At, b, iterations=its, tol=None)
         errs.append(float((x - xt).norm() / xt.norm()))
-    assert errs[1] < errs[0] and errs[1] < 0.3, errs
+    assert errs[1] < errs[0] and errs[1] < 0.15, errs
     assert info.residual[-1] < 1e-2
     assert torch.equal(x[0].argmax(0)[xt[0].amax(0) > 0], xt[0].argmax(0)[xt[0].amax(0) > 0])
 
