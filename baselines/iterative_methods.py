@@ -70,6 +70,8 @@ class LightConeOperator(nn.Module):
     snr : float
         Wiener SNR of the LCT used for the warm start and the scaling.
 
+    Notes
+    -----
     Shapes: ``x`` and ``b`` are ``(B, M, H, W)``; :meth:`volume` gives ``(B, Z, H, W)``.
     """
 
@@ -193,6 +195,8 @@ class IterativeReconstruction(nn.Module):
         cgls ``damp`` (relative to ``||A||^2``); sart ``relax``; admm ``l1``, ``tv``,
         ``rho``, ``inner``.
 
+    Notes
+    -----
     After a call, :attr:`info` holds the :class:`~baselines.iterative.SolveInfo`.
     """
 

@@ -176,7 +176,7 @@ def grid_figure(results: dict, out, path) -> Path | None:
             else:
                 mp = np.load(p)
                 img = np.where(mp["mask"], mp["depth"], np.nan)
-                im = ax.imshow(img, cmap=cmap, vmin=lo, vmax=hi, origin="upper")
+                im = ax.imshow(img, cmap=cmap, vmin=lo, vmax=hi, origin="lower")  # +y up
             if i == 0:
                 ax.set_title("truth" if m == "ground_truth" else m, fontsize=7)
             if m != "ground_truth":

@@ -1,0 +1,39 @@
+"""The documentation builds with no warnings, and every example runs and writes its figure."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+
+EXAMPLES = sorted((REPO / "examples").glob("*.py"))
+
+
+def _env():
+    return {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg"}
+
+
+@pytest.mark.parametrize("example", EXAMPLES, ids=[p.stem for p in EXAMPLES])
+def test_example_runs_and_writes_its_figure(example, tmp_path):
+    proc = subprocess.run([sys.executable, str(example), "--small", "--out", str(tmp_path)],
+                          cwd=REPO, capture_output=True, text=True, timeout=600, env=_env())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    png = tmp_path / f"{example.stem}.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
+
+
+def test_docs_build_strict(tmp_path):
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("mkdocstrings")
+    exe = Path(sys.executable).with_name("mkdocs")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "mkdocs"]
+    proc = subprocess.run([*cmd, "build", "--strict", "--site-dir", str(tmp_path / "site")],
+                          cwd=REPO, capture_output=True, text=True, timeout=600, env=_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "WARNING" not in proc.stderr, proc.stderr[-3000:]
+    assert (tmp_path / "site" / "api" / "baselines" / "index.html").exists()
+    shutil.rmtree(tmp_path / "site")
