@@ -12,6 +12,8 @@ nav:
       - Bring your own capture: howto/formats.md
       - Choose a method: howto/choose.md
       - Deploy with onnxruntime: howto/deploy.md
+  - Command-line and Python reference: usage.md
+  - Gallery: gallery.md
   - Model card: model_card.md
   - API reference:
       - baselines: api/baselines.md
