@@ -37,3 +37,30 @@ def test_docs_build_strict(tmp_path):
     assert "WARNING" not in proc.stderr, proc.stderr[-3000:]
     assert (tmp_path / "site" / "api" / "baselines" / "index.html").exists()
     shutil.rmtree(tmp_path / "site")
+
+
+def _quickstart_commands() -> list[str]:
+    import re
+
+    text = (REPO / "docs" / "quickstart.md").read_text()
+    blocks = re.findall(r"```bash\n(.*?)```", text, flags=re.S)
+    return [line for b in blocks for line in b.strip().splitlines() if line.strip()]
+
+
+@pytest.mark.slow
+def test_quickstart_commands_run_as_written(tmp_path):
+    """Each command of docs/quickstart.md, in order, from the root of a clone of the
+    repository (its committed files; the existing .venv linked in, so set-up is a no-op)."""
+    if not (REPO / ".venv" / "bin" / "nlosnet").exists() or shutil.which("git") is None:
+        pytest.skip("needs the repository's .venv and git")
+    root = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(REPO), str(root)], check=True)
+    (root / ".venv").symlink_to(REPO / ".venv")
+    cmds = _quickstart_commands()
+    assert len(cmds) >= 10
+    for cmd in cmds:
+        proc = subprocess.run(["bash", "-c", cmd], cwd=root, capture_output=True, text=True,
+                              timeout=900, env=_env())
+        assert proc.returncode == 0, (cmd, proc.stdout[-1500:], proc.stderr[-1500:])
+    assert (root / "report" / "report.html").exists()
+    assert (root / "recon" / "default_scene.h5").exists()
