@@ -32,7 +32,8 @@ from baselines.phasor import RSD, PhasorBackProjection
 
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *SOLVERS)
 
-_OPTIONS = {
+#: The options each method takes (``Reconstructor(method, scan, **options)``).
+METHOD_OPTIONS = {
     "bp": {"weighting", "wall_cosines", "skip_empty"},
     "fbp": {"filter", "sigma", "wall_cosines", "skip_empty"},
     "pf": {"wavelength", "cycles", "weighting", "skip_empty"},
@@ -107,10 +108,10 @@ class Reconstructor(nn.Module):
         super().__init__()
         if method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-        unknown = set(options) - _OPTIONS[method]
+        unknown = set(options) - METHOD_OPTIONS[method]
         if unknown:
             raise ValueError(f"{method}: unknown option(s) {sorted(unknown)}; expected some of "
-                             f"{sorted(_OPTIONS[method])}")
+                             f"{sorted(METHOD_OPTIONS[method])}")
         if radiometry not in ("diffuse", "retroreflective"):
             raise ValueError(f"radiometry: expected 'diffuse' or 'retroreflective', got "
                              f"{radiometry!r}")

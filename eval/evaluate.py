@@ -16,7 +16,6 @@ resumes where it stopped; :func:`summarise` pools the records into ``results.jso
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import traceback
@@ -30,6 +29,7 @@ from eval.records import Records, record_key
 from eval.runners import make_runner, method_key, resolve_method
 from eval.settings import is_model, label, sweep_for
 from nlosnet.errors import NlosError
+from nlosnet.infer import sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -39,14 +39,6 @@ DEFAULT_JITTER_PS = (0.0, 60.0, 120.0, 240.0)
 JITTER_PHOTONS = 1e4
 BASE_JITTER_PS = 60.0
 AS_GIVEN = "as given"
-
-
-def _sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def photon_label(p: float) -> str:
@@ -147,9 +139,9 @@ def evaluate(data, methods, out, *, settings: dict | None = None,
     sweeps = sweep_for(methods, settings, settings_source)
     samples = load_samples(data, n)
     state = {
-        "data": [{"file": Path(d).name, "sha256": _sha256(d)} for d in data],
+        "data": [{"file": Path(d).name, "sha256": sha256_file(d)} for d in data],
         "n": len(samples), "methods": keys,
-        "models_sha256": {method_key(m): _sha256(m) for m in methods if is_model(m)},
+        "models_sha256": {method_key(m): sha256_file(m) for m in methods if is_model(m)},
         "settings": {method_key(m): [label(s) for s in sweeps[m]] for m in methods},
         "noise_n": int(noise_n), "photons": [float(p) for p in photons],
         "jitter_ps": [float(j) for j in jitters_ps], "seed": int(seed),

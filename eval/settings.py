@@ -32,23 +32,21 @@ import json
 from pathlib import Path
 
 from nlosnet.errors import NlosError
-
-CLASSICAL = ("bp", "fbp", "pf", "rsd", "lct", "fk", "cgls", "sart", "admm")
+from nlosnet.reconstruct import METHODS as CLASSICAL  # a numpy-only module
 
 COMMON_KEYS = {"space_binning", "time_binning"}
 CLASSICAL_KEYS = {"depth_planes", "zmin", "zmax", "dtype", "mask_fraction",
                   "subtract_background", "max_bins"}
-METHOD_OPTIONS = {
-    "bp": {"weighting", "wall_cosines", "skip_empty"},
-    "fbp": {"filter", "sigma", "wall_cosines", "skip_empty"},
-    "pf": {"wavelength", "cycles", "weighting", "skip_empty"},
-    "rsd": {"wavelength", "cycles", "pad"},
-    "lct": {"snr", "lct_method", "oversample"},
-    "fk": {"amplitude"},
-    "cgls": {"iterations", "tol", "damp", "warm_start"},
-    "sart": {"iterations", "tol", "relax", "warm_start"},
-    "admm": {"iterations", "tol", "l1", "tv", "rho", "inner", "warm_start"},
-}
+
+
+def method_options(method: str) -> set[str]:
+    """The options of a classical method, from :data:`baselines.methods.METHOD_OPTIONS`
+    (imported here, not at module import, so that the command line stays torch-free)."""
+    from baselines.methods import METHOD_OPTIONS
+
+    return METHOD_OPTIONS[method]
+
+
 MODEL_KEYS = {"threads"}
 
 #: The built-in sweep (settings per method; the first is the method's default).
@@ -96,7 +94,7 @@ def validate(method: str, setting, source=None) -> dict:
         if method not in CLASSICAL:
             raise SettingsError(f"{src}unknown method {method!r}; expected one of "
                                 f"{CLASSICAL} or a model file (.onnx, .pt)")
-        allowed = COMMON_KEYS | CLASSICAL_KEYS | METHOD_OPTIONS[method]
+        allowed = COMMON_KEYS | CLASSICAL_KEYS | method_options(method)
     unknown = set(setting) - allowed
     if unknown:
         raise SettingsError(f"{src}{method}: unknown option(s) {sorted(unknown)}; expected "
