@@ -130,10 +130,12 @@ def cgls(A: Op, At: Op, b: torch.Tensor, x0: torch.Tensor | None = None, *,
     s0 = _norm(atb).clamp_min(tiny)
     info = SolveInfo()
 
-    def record(x, r, s):
+    def record(x, r, s) -> torch.Tensor:
+        stop = _norm(s) / s0
         info.residual.append(_f(_norm(r) / bnorm))
         info.objective.append(_f(_dot(r, r) + damp * _dot(x, x)))
-        info.stop.append(_f(_norm(s) / s0))
+        info.stop.append(_f(stop))
+        return stop
 
     record(x, r, s)
     for _ in range(int(iterations)):
@@ -150,8 +152,8 @@ def cgls(A: Op, At: Op, b: torch.Tensor, x0: torch.Tensor | None = None, *,
         p = s + _bc(beta, p) * p
         gamma = gamma_new
         info.iterations += 1
-        record(x, r, s)
-        if tol is not None and bool(((_norm(s) / s0) < tol).all()):
+        stop = record(x, r, s)
+        if tol is not None and bool((stop < tol).all()):
             info.converged = True
             break
     return x, info
@@ -186,9 +188,9 @@ def sart(A: Op, At: Op, b: torch.Tensor, x0: torch.Tensor | None = None, *,
     if not 0 < relax < 2:
         raise ValueError(f"relax: expected a value in (0, 2), got {relax}")
     tiny = torch.finfo(b.dtype).tiny
-    ones_x = torch.ones_like(At(b[:1]))
+    v = At(torch.ones_like(b[:1]))  # column sums, shaped like x
+    ones_x = torch.ones_like(v)
     w = A(ones_x)
-    v = At(torch.ones_like(b[:1]))
     winv = torch.where(w > 0, 1.0 / w.clamp_min(tiny), torch.zeros_like(w))
     vinv = torch.where(v > 0, 1.0 / v.clamp_min(tiny), torch.zeros_like(v))
     x = torch.zeros_like(ones_x.expand(b.shape[0], *ones_x.shape[1:])) if x0 is None else x0
@@ -215,6 +217,18 @@ def sart(A: Op, At: Op, b: torch.Tensor, x0: torch.Tensor | None = None, *,
     return x, info
 
 
+def largest_eigenvalue(AtA: Op, v: torch.Tensor, iterations: int) -> float:
+    """Power iteration for the largest eigenvalue of a symmetric positive semi-definite
+    operator (``A^T A``: ``||A||^2``), from the start vector ``v``; no gradients."""
+    lam = 1.0
+    with torch.no_grad():
+        for _ in range(int(iterations)):
+            w = AtA(v)
+            lam = float(w.norm())
+            v = w / max(lam, 1e-300)
+    return lam
+
+
 # ---------------------------------------------------------------------- total variation
 def grad3(x: torch.Tensor) -> torch.Tensor:
     """Forward differences along the last three axes (zero at the far edge):
@@ -232,13 +246,11 @@ def grad3_adjoint(g: torch.Tensor) -> torch.Tensor:
     def back(d: torch.Tensor, axis: int) -> torch.Tensor:
         # adjoint of x -> [x[1:] - x[:-1], 0]: -d_0, d_{i-1} - d_i, ..., d_{n-2}
         n = d.shape[axis]
-        first = -d.narrow(axis, 0, 1)
-        mid = d.narrow(axis, 0, n - 2) - d.narrow(axis, 1, n - 2) if n > 2 else None
-        last = d.narrow(axis, n - 2, 1) if n > 1 else None
         if n == 1:
             return torch.zeros_like(d)
-        parts = [first] + ([mid] if mid is not None else []) + [last]
-        return torch.cat(parts, dim=axis)
+        inner = d.narrow(axis, 0, n - 1)  # the differences (the last entry is 0 by design)
+        pad = torch.zeros_like(d.narrow(axis, 0, 1))
+        return torch.cat([pad, inner], dim=axis) - torch.cat([inner, pad], dim=axis)
 
     return back(g[:, 0], -3) + back(g[:, 1], -2) + back(g[:, 2], -1)
 
@@ -326,9 +338,9 @@ def admm(A: Op, At: Op, b: torch.Tensor, x0: torch.Tensor | None = None, *,
                                       torch.zeros_like(gam)), p) * p
             gam = gam_new
         gx = grad3(x)
-        zt = x + u - l1 / rho
-        z = zt.clamp_min(0) if nonneg else torch.sign(x + u) * (x + u).abs().sub(
-            l1 / rho).clamp_min(0)
+        xu = x + u  # prox of l1 |z| (+ z >= 0): a (one-sided) soft threshold
+        z = (xu - l1 / rho).clamp_min(0) if nonneg else torch.sign(xu) * (
+            xu.abs() - l1 / rho).clamp_min(0)
         w = shrink_iso(gx + v, tv / rho)
         u = u + x - z
         v = v + gx - w

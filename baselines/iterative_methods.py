@@ -87,8 +87,7 @@ class LightConeOperator(nn.Module):
 
     def data(self, tau: torch.Tensor) -> torch.Tensor:
         """``b = R tau``: the transient ``(B, T, H, W)`` on the ``v`` grid."""
-        tau = self.scan.check(tau)
-        return self.lct._mat("resample", self.lct._window(tau))
+        return self.lct.resampled(tau)
 
     def A(self, x: torch.Tensor) -> torch.Tensor:
         return self.lct._fft_apply(x, "kernel")
@@ -158,23 +157,16 @@ class VoxelOperator(nn.Module):
         if key not in self._sigma:
             g = torch.Generator().manual_seed(0)
             v = torch.rand(1, *self.op.volume_shape, generator=g, dtype=torch.float64)
-            v = v.to(dtype)
-            lam = 1.0
-            with torch.no_grad():
-                for _ in range(iters):
-                    w = self.A_adjoint(self.A(v))
-                    lam = float(w.norm())
-                    v = w / max(lam, 1e-300)
+            lam = iterative.largest_eigenvalue(lambda y: self.A_adjoint(self.A(y)),
+                                               v.to(dtype), iters)
             self._sigma[key] = math.sqrt(lam)
         return self._sigma[key]
 
 
 def _ls_scale(A, x0: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Per-item factor ``s`` minimising ``||A (s x0) - b||``."""
+    """Per-item factor ``s`` ``(B,)`` minimising ``||A (s x0) - b||``."""
     ax = A(x0)
-    num = (ax * b).flatten(1).sum(1)  # (B,)
-    den = (ax * ax).flatten(1).sum(1).clamp_min(torch.finfo(b.dtype).tiny)
-    return (num / den).view(-1, *([1] * (x0.ndim - 1)))
+    return iterative._dot(ax, b) / iterative._dot(ax, ax).clamp_min(torch.finfo(b.dtype).tiny)
 
 
 class IterativeReconstruction(nn.Module):
@@ -226,6 +218,11 @@ class IterativeReconstruction(nn.Module):
                 self.opts["warm_start"] = "none"  # LCT / f-k warm starts are confocal
             self.op = VoxelOperator(scan, voxels, self.z_range)
         self.register_buffer("z", self.op.z.clone(), persistent=False)
+        self.fk = None
+        if self.opts["warm_start"] == "fk":  # built once, not per call
+            from baselines.fk import FK
+
+            self.fk = FK(scan, self.z_range, z=self.op.z)
         self.info: iterative.SolveInfo | None = None
 
     def _warm(self, b: torch.Tensor, tau: torch.Tensor) -> torch.Tensor | None:
@@ -235,11 +232,8 @@ class IterativeReconstruction(nn.Module):
         if kind == "lct":
             x0 = self.op.wiener(b)
         else:
-            from baselines.fk import FK
-
-            fk = FK(self.scan, self.z_range, z=self.op.z)
-            x0 = self.op.from_volume(fk(tau).to(b.dtype))
-        return x0 * _ls_scale(self.op.A, x0, b)
+            x0 = self.op.from_volume(self.fk(tau).to(b.dtype))
+        return x0 * iterative._bc(_ls_scale(self.op.A, x0, b), x0)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         op, o = self.op, self.opts
@@ -249,12 +243,10 @@ class IterativeReconstruction(nn.Module):
         # scale: a quick estimate of x with a unit peak
         est = x0 if x0 is not None else (op.wiener(b) if isinstance(op, LightConeOperator)
                                           else op.A_adjoint(b) / sigma ** 2)
-        tiny = torch.finfo(b.dtype).tiny
-        peak = est.abs().flatten(1).amax(1).clamp_min(tiny).view(-1, *([1] * (b.ndim - 1)))
-        pk = peak.view(-1, *([1] * (est.ndim - 1)))
-        # normalised problem: x = pk y, (A / sigma) y = b / (pk sigma), y of peak ~1
+        peak = est.abs().flatten(1).amax(1).clamp_min(torch.finfo(b.dtype).tiny)  # (B,)
+        # normalised problem: x = peak y, (A / sigma) y = b / (peak sigma), y of peak ~1
         if x0 is not None:
-            x0 = x0 / pk
+            x0 = x0 / iterative._bc(peak, x0)
 
         def An(y):
             return op.A(y) / sigma
@@ -262,7 +254,7 @@ class IterativeReconstruction(nn.Module):
         def Atn(r):
             return op.A_adjoint(r) / sigma
 
-        bn = b / (peak * sigma)
+        bn = b / iterative._bc(peak * sigma, b)
         if self.method == "cgls":
             y, info = iterative.cgls(An, Atn, bn, x0, damp=o["damp"],
                                      iterations=o["iterations"], tol=o["tol"])
@@ -271,12 +263,13 @@ class IterativeReconstruction(nn.Module):
                                      iterations=o["iterations"], tol=o["tol"])
         else:
             # weights relative to lambda_max = max |A^T b| (an L1 weight above it gives 0)
-            lmax = float(Atn(bn).detach().abs().max())
+            atb = Atn(bn)
+            lmax = float(atb.detach().abs().max())
             if lmax == 0:  # A^T b = 0 (e.g. a zero capture): x = 0 is the minimiser
                 self.info = iterative.SolveInfo([0.0], [0.0], [0.0], 0, True)
-                return op.volume(torch.zeros_like(Atn(bn)))
+                return op.volume(torch.zeros_like(atb))
             y, info = iterative.admm(An, Atn, bn, x0, l1=o["l1"] * lmax, tv=o["tv"] * lmax,
                                      rho=o["rho"] * lmax, iterations=o["iterations"],
                                      inner=o["inner"], tol=o["tol"])
         self.info = info
-        return op.volume(y * pk)
+        return op.volume(y * iterative._bc(peak, y))

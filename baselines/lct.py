@@ -340,10 +340,14 @@ class LCT(nn.Module):
         g = self._fft_apply(g, "adjoint")
         return self._mat("unresample", g)
 
+    def resampled(self, tau: torch.Tensor) -> torch.Tensor:
+        """The transient ``(B, T, H, W)`` checked, cropped to the window and resampled onto
+        the ``v`` grid with the power of ``v``: ``(B, M, H, W)``, the light-cone side of the
+        convolution (the data of :class:`~baselines.iterative_methods.LightConeOperator`)."""
+        return self._mat("resample", self._window(self.scan.check(tau)))
+
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
-        tau = self.scan.check(tau)
-        g = self._mat("resample", self._window(tau))
-        g = self._fft_apply(g, "filter")
+        g = self._fft_apply(self.resampled(tau), "filter")
         return self._mat("unresample", g)
 
 

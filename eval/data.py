@@ -33,18 +33,8 @@ class Sample:
     clean: np.ndarray | None  # (T, H, W) noise-free transient, or None
     gt: dict | None  # {'depth', 'mask', 'albedo'} (H, W), or None
     scene: dict | None = None
-
-
-def _is_dataset(path: Path) -> bool:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as h5:
-            fmt = h5.attrs.get("nlosnet_format")
-    except OSError:
-        return False
-    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-    return fmt == "dataset"
+    path: Path | None = None  # the file it came from
+    index: int | None = None  # its sample index in a dataset file
 
 
 def _gt_beside(path: Path, shape) -> dict | None:
@@ -65,7 +55,7 @@ def _gt_beside(path: Path, shape) -> dict | None:
 
 def load_samples(paths, n: int | None = None) -> list[Sample]:
     """The samples of the given dataset and capture files (at most ``n`` in all)."""
-    from nlosnet.io import read_capture
+    from nlosnet.io import detect_format, read_capture
     from nlosnet.io.nlosnet_h5 import DatasetFile
 
     out: list[Sample] = []
@@ -78,9 +68,9 @@ def load_samples(paths, n: int | None = None) -> list[Sample]:
             raise CaptureError("two inputs share this file name (results are keyed by it)",
                                file=p)
         names.add(p.name)
-        if _is_dataset(p):
+        if detect_format(p) == "nlosnet-dataset":
             with DatasetFile(p) as ds:
-                has_clean = "transient_clean" in ds._h5
+                has_clean = ds.has_field("transient_clean")
                 for i in range(len(ds)):
                     if n is not None and len(out) >= n:
                         break
@@ -91,7 +81,8 @@ def load_samples(paths, n: int | None = None) -> list[Sample]:
                         scene = ds.scene_spec(i)
                     except (ValueError, KeyError):
                         scene = None
-                    out.append(Sample(f"{p.name}[{i}]", cap, clean, ds.ground_truth(i), scene))
+                    out.append(Sample(f"{p.name}[{i}]", cap, clean, ds.ground_truth(i), scene,
+                                      p, i))
         else:
             if n is not None and len(out) >= n:
                 break
@@ -100,7 +91,7 @@ def load_samples(paths, n: int | None = None) -> list[Sample]:
             if str(cap.metadata.get("noise", "")).lower() == "none":
                 clean = np.asarray(cap.transient, np.float32)
             out.append(Sample(p.name, cap, clean, _gt_beside(p, cap.grid_shape),
-                              cap.metadata.get("scene")))
+                              cap.metadata.get("scene"), p))
     if not out:
         raise CaptureError("no captures to evaluate", field="data")
     return out

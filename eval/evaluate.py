@@ -29,7 +29,7 @@ from eval.records import Records, record_key
 from eval.runners import make_runner, method_key, resolve_method
 from eval.settings import is_model, label, sweep_for
 from nlosnet.errors import NlosError
-from nlosnet.infer import sha256_file
+from nlosnet.infer import progress_bar, sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -47,28 +47,6 @@ def photon_label(p: float) -> str:
 
 def jitter_label(ps: float) -> str:
     return f"{ps:g} ps"
-
-
-def _progress(total: int, enabled: bool):
-    if enabled:
-        try:
-            from tqdm import tqdm
-
-            return tqdm(total=total, desc="eval", unit="run", leave=False)
-        except ImportError:
-            pass
-
-    class _Null:
-        def update(self, n=1):
-            pass
-
-        def set_postfix_str(self, s):
-            pass
-
-        def close(self):
-            pass
-
-    return _Null()
 
 
 def plan(samples: list[Sample], methods: list[str], sweeps: dict, noise_n: int,
@@ -127,11 +105,21 @@ def evaluate(data, methods, out, *, settings: dict | None = None,
     fresh : bool
         Discard the records of an earlier evaluation in ``out``.
     """
-    out = Path(out)
-    # one log line per reconstruction is noise in an evaluation of thousands (-vv keeps it)
+    # one log line per reconstruction is noise in an evaluation of thousands (-vv keeps
+    # it); the logger's level is restored afterwards
     rlog = logging.getLogger("nlosnet.reconstruct")
+    level = rlog.level
     if not rlog.isEnabledFor(logging.DEBUG):
         rlog.setLevel(logging.WARNING)
+    try:
+        return _evaluate(data, methods, Path(out), settings, settings_source, n, noise_n,
+                         photons, jitters_ps, figures, seed, memory, progress, fresh)
+    finally:
+        rlog.setLevel(level)
+
+
+def _evaluate(data, methods, out: Path, settings, settings_source, n, noise_n, photons,
+              jitters_ps, figures, seed, memory, progress, fresh) -> dict:
     methods = [resolve_method(m) for m in methods]
     keys = [method_key(m) for m in methods]
     if len(set(keys)) != len(keys):
@@ -159,7 +147,7 @@ def evaluate(data, methods, out, *, settings: dict | None = None,
         todo = [j for j in jobs if record_key(j[0], method_key(j[1]), label(j[2]), j[3],
                                               j[4].id) not in records]
         log.info("%d runs (%d done before)", len(jobs), len(jobs) - len(todo))
-        bar = _progress(len(todo), progress)
+        bar = progress_bar(len(todo), progress, "eval")
         try:
             for section, m, s, level, smp, noise in todo:
                 rkey = (m, s.get("threads")) if is_model(m) else (m, None)
@@ -176,9 +164,8 @@ def evaluate(data, methods, out, *, settings: dict | None = None,
         done = dict(records.done)
     mem = {}
     if memory:
-        mem = _memory(out, methods, sweeps, data, samples, progress)
-    results = summarise(done, methods, sweeps, state, mem, samples, fig_ids)
-    return results
+        mem = _memory(out, methods, sweeps, samples, progress)
+    return summarise(done, methods, sweeps, state, mem, samples, fig_ids)
 
 
 def _run_one(runner, section, m, s, level, smp: Sample, noise, seed, save_maps, out) -> dict:
@@ -227,7 +214,7 @@ def _safe(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in s)
 
 
-def _memory(out, methods, sweeps, data, samples, progress) -> dict:
+def _memory(out, methods, sweeps, samples, progress) -> dict:
     """Peak memory per (method, setting) on the first capture, cached in memory.json."""
     import json
 
@@ -236,16 +223,10 @@ def _memory(out, methods, sweeps, data, samples, progress) -> dict:
 
     path = out / "memory.json"
     cache = json.loads(path.read_text()) if path.exists() else {}
-    smp = samples[0]
-    src = smp.id
-    if "[" in src:  # a dataset sample: "<name>[i]"
-        name, idx = src[:-1].split("[")
-        file, index = next(d for d in data if Path(d).name == name), int(idx)
-    else:
-        file, index = next(d for d in data if Path(d).name == src), None
+    file, index = samples[0].path, samples[0].index
     todo = [(m, s) for m in methods for s in sweeps[m]
             if f"{method_key(m)}|{label(s)}" not in cache]
-    bar = _progress(len(todo), progress)
+    bar = progress_bar(len(todo), progress, "memory")
     for m, s in todo:
         bar.set_postfix_str(f"memory {method_key(m)} {label(s)}")
         cache[f"{method_key(m)}|{label(s)}"] = peak_memory_mib(m, s, file, index)

@@ -141,12 +141,10 @@ def time_error_figure(results: dict, path) -> Path | None:
 
 
 def _save(fig, path) -> Path:
-    plt = _plt()
+    from nlosnet.figures import save_figure
+
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, "", 110)
 
 
 def grid_figure(results: dict, out, path) -> Path | None:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from eval.settings import CLASSICAL, SettingsError, is_model
+from nlosnet.infer import repeat_back
 
 SHIPPED = "shipped"  # alias of the shipped default model's ONNX file
 
@@ -71,19 +72,9 @@ def _pre_bin(cap, setting: dict):
     return cap, f
 
 
-def repeat_back(a: np.ndarray, f: int, shape: tuple[int, int]) -> np.ndarray:
-    """Repeat a map ``f`` times along both axes and pad (edge values) to ``shape``."""
-    if f == 1 and a.shape == tuple(shape):
-        return a
-    r = np.repeat(np.repeat(a, f, axis=0), f, axis=1)[: shape[0], : shape[1]]
-    ph, pw = shape[0] - r.shape[0], shape[1] - r.shape[1]
-    if ph or pw:
-        r = np.pad(r, ((0, ph), (0, pw)), mode="edge")
-    return r
-
-
 class ClassicalRunner:
-    """One of ``bp, fbp, pf, rsd, lct, fk`` through ``reconstruct_capture``."""
+    """A classical or iterative method (``nlosnet.reconstruct.METHODS``) through
+    ``reconstruct_capture``."""
 
     kind = "classical"
 

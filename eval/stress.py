@@ -229,15 +229,10 @@ def stress(methods, size: str = "small", cases=CASES, seed: int = 0,
     unknown = set(cases) - set(CASES)
     if unknown:
         raise ValueError(f"cases: unknown {sorted(unknown)}; expected some of {CASES}")
-    out = []
-    bar = None
-    if progress:
-        try:
-            from tqdm import tqdm
+    from nlosnet.infer import progress_bar
 
-            bar = tqdm(total=len(resolved) * len(cases), desc="stress", leave=False)
-        except ImportError:
-            bar = None
+    out = []
+    bar = progress_bar(len(resolved) * len(cases), progress, "stress")
     for m in resolved:
         runner = make_runner(m)
         base = model_geometry(runner) if is_model(m) else base_geometry(size)
@@ -246,10 +241,8 @@ def stress(methods, size: str = "small", cases=CASES, seed: int = 0,
             log.info("stress %s %s: %s %s", res["method"], case, res["status"],
                      res["deviation"])
             out.append(res)
-            if bar is not None:
-                bar.update()
-    if bar is not None:
-        bar.close()
+            bar.update()
+    bar.close()
     return {"size": size, "seed": seed, "cases": out}
 
 

@@ -27,9 +27,11 @@ def synthetic_stanford(path: Path, n: int) -> Path:
 
     cfg = CaptureConfig(n_points=n, n_bins=2048, delta_t=0.0012)
     cap = render_scene(config=cfg, samples_per_m=2 * n, photons_per_point=2e3)
+    from nlosnet.io.stanford import transient_to_rect
+
     counts = np.random.default_rng(0).poisson(cap.transient).astype(np.uint16)
-    rect = np.ascontiguousarray(counts.transpose(2, 1, 0)[::-1, ::-1, :])  # the reader's map
-    scipy.io.savemat(path, {"rect_data": rect, "width": np.array([[cfg.wall_size / 2]])})
+    scipy.io.savemat(path, {"rect_data": transient_to_rect(counts),
+                            "width": np.array([[cfg.wall_size / 2]])})
     return path
 
 

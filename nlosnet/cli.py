@@ -187,6 +187,8 @@ def _demo_reconstruct(cap, out: Path, depth, mask) -> None:
 
 
 def _method_options(args) -> dict:
+    from nlosnet.reconstruct import ITERATIVE
+
     opts = {}
     m = args.method
     if args.snr is not None:
@@ -204,7 +206,7 @@ def _method_options(args) -> dict:
     for name in ("iterations", "warm_start"):
         val = getattr(args, name)
         if val is not None:
-            if m not in ("cgls", "sart", "admm"):
+            if m not in ITERATIVE:
                 raise NlosError(f"--{name.replace('_', '-')} applies to --method cgls, sart "
                                 f"and admm only")
             opts[name] = val
@@ -294,9 +296,6 @@ def build_parser() -> argparse.ArgumentParser:
                                    "total counts of a capture in any supported format.")
     p.add_argument("file", help="capture file (nlosnet, y-tal, Zaragoza HDF5, Stanford .mat)")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.add_argument("--iterations", type=int, help="cgls/sart/admm: most iterations")
-    p.add_argument("--warm-start", choices=("none", "lct", "fk"),
-                   help="cgls/sart/admm: start from the LCT or f-k solution (confocal)")
     p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
     p.set_defaults(func=cmd_info)
 
@@ -305,9 +304,6 @@ def build_parser() -> argparse.ArgumentParser:
                                    "nlosnet's HDF5 format (atomically).")
     p.add_argument("input", help="capture file in any supported format")
     p.add_argument("output", help="output .h5 file")
-    p.add_argument("--iterations", type=int, help="cgls/sart/admm: most iterations")
-    p.add_argument("--warm-start", choices=("none", "lct", "fk"),
-                   help="cgls/sart/admm: start from the LCT or f-k solution (confocal)")
     p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
     p.set_defaults(func=cmd_convert)
 
@@ -330,8 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "Direct light is gated and the depth range chosen from "
                                    "the capture when not given.")
     p.add_argument("capture", help="capture file in any supported format")
-    p.add_argument("--method", required=True,
-                   choices=("bp", "fbp", "pf", "rsd", "lct", "fk", "cgls", "sart", "admm"),
+    from nlosnet.reconstruct import METHODS  # numpy-only module
+
+    p.add_argument("--method", required=True, choices=METHODS,
                    help="bp back-projection, fbp filtered BP, pf phasor (Morlet) BP, rsd fast "
                         "phasor RSD, lct light-cone transform, fk f-k migration; iterative "
                         "least squares: cgls (Tikhonov), sart, admm (non-negativity, L1, 3-D "

@@ -16,7 +16,7 @@ import numpy as np
 from nlosnet.io.atomic import atomic_path
 
 
-def _save(fig, path, title: str, dpi: int) -> Path:
+def save_figure(fig, path, title: str = "", dpi: int = 110) -> Path:
     """Title, write atomically as PNG, close; returns the path."""
     import matplotlib.pyplot as plt
 
@@ -88,7 +88,7 @@ def reconstruction_figure(path, volume: np.ndarray, z: np.ndarray, depth: np.nda
            ylabel="y (m)")
     sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
     fig.colorbar(sm, ax=ax, shrink=0.8, label="depth z (m)")
-    return _save(fig, path, title, dpi)
+    return save_figure(fig, path, title, dpi)
 
 
 def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
@@ -121,4 +121,4 @@ def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
     axes[2].imshow(m, origin="lower", extent=ext, cmap="gray", vmin=0, vmax=1)
     for ax, t in zip(axes, ("depth (dim = off mask)", "albedo", "mask"), strict=True):
         ax.set(title=t, xlabel="x (m)", ylabel="y (m)")
-    return _save(fig, path, title, dpi)
+    return save_figure(fig, path, title, dpi)

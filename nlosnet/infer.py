@@ -168,6 +168,18 @@ class Fitted:
     steps: list[str] = field(default_factory=list)
 
 
+def repeat_back(a: np.ndarray, f: int, shape: tuple[int, int]) -> np.ndarray:
+    """A map of ``f x f`` scan-point blocks back on a capture's ``shape`` grid: each value
+    repeated ``f`` times along both axes, a trailing partial block padded with edge values."""
+    if f == 1 and a.shape == tuple(shape):
+        return a
+    r = np.repeat(np.repeat(a, f, axis=0), f, axis=1)[: shape[0], : shape[1]]
+    ph, pw = shape[0] - r.shape[0], shape[1] - r.shape[1]
+    if ph or pw:
+        r = np.pad(r, ((0, ph), (0, pw)), mode="edge")
+    return r
+
+
 def _ratio(a: float, b: float, tol: float = 1e-6) -> int | None:
     """``a / b`` when it is a positive integer (to ``tol``), else ``None``."""
     r = a / b
@@ -285,7 +297,8 @@ def _read(item: Item):
     return read_capture(item.path, index=item.index or 0)
 
 
-def _progress(total: int, enabled: bool, desc: str):
+def progress_bar(total: int, enabled: bool, desc: str):
+    """A tqdm bar on stderr, or a silent stand-in (``enabled`` false, tqdm missing)."""
     try:
         from tqdm import tqdm
     except ImportError:
@@ -294,6 +307,9 @@ def _progress(total: int, enabled: bool, desc: str):
     if not enabled:
         class _Null:
             def update(self, n=1):
+                pass
+
+            def set_postfix_str(self, s):
                 pass
 
             def close(self):
@@ -329,7 +345,7 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
     out.mkdir(parents=True, exist_ok=True)
     records: list[dict] = []
     refused: list[str] = []
-    bar = _progress(len(items), progress, "infer")
+    bar = progress_bar(len(items), progress, "infer")
     try:
         for start in range(0, len(items), int(batch)):
             chunk, caps, fits = [], [], []
@@ -368,13 +384,10 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
 def _write_one(model, it, cap, fit, res, dt, out, png) -> dict:
     from nlosnet.io.recon import write_reconstruction
 
-    f = fit.space_factor
-
-    def up(a):
-        return np.repeat(np.repeat(a, f, 0), f, 1) if f > 1 else a
-
-    depth, albedo = up(res["depth"]), up(res["albedo"])
-    mask = up(res["mask_logit"] > 0)
+    f, shape = fit.space_factor, cap.grid_shape
+    depth = repeat_back(res["depth"], f, shape)
+    albedo = repeat_back(res["albedo"], f, shape)
+    mask = repeat_back(res["mask_logit"] > 0, f, shape)
     path = out / f"{it.stem}.h5"
     meta = {"model": model.name, "model_sha256": model.sidecar["sha256"],
             "family": model.sidecar["family"], "capture": it.path.name,

@@ -33,7 +33,8 @@ from nlosnet.errors import CaptureError
 
 log = logging.getLogger(__name__)
 
-METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", "cgls", "sart", "admm")
+ITERATIVE = ("cgls", "sart", "admm")  # the solvers of the linear model (issue 8)
+METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *ITERATIVE)
 DEFAULT_MAX_BINS = 512
 DEFAULT_MASK_FRACTION = 0.25
 

@@ -140,8 +140,9 @@ def write_zaragoza(path, cap: Capture, order: str = "colors", grid_layout: str =
 def write_stanford(path, cap: Capture, version: str = "v5", dtype=np.uint16,
                    drop: tuple[str, ...] = (), override: dict | None = None):
     """Write a Stanford ``.mat`` (``rect_data (N, N, T)``, ``width``) as MATLAB v5 or v7.3."""
-    tr = cap.transient  # (T, iy, ix); rect[i, j, t] = tr[t, N-1-j, N-1-i]
-    rect = np.ascontiguousarray(tr.transpose(2, 1, 0)[::-1, ::-1, :]).astype(dtype)
+    from nlosnet.io.stanford import transient_to_rect
+
+    rect = transient_to_rect(cap.transient).astype(dtype)
     width = float(cap.wall_extent()[1, 0] + 0.5 * (cap.sensor_grid_xyz[0, 1, 0]
                                                    - cap.sensor_grid_xyz[0, 0, 0]))
     fields = {"rect_data": rect, "width": np.array([[width]])}

@@ -55,6 +55,16 @@ def test_quickstart_commands_run_as_written(tmp_path):
         pytest.skip("needs the repository's .venv and git")
     root = tmp_path / "clone"
     subprocess.run(["git", "clone", "-q", str(REPO), str(root)], check=True)
+    # the clone shares this .venv: its set-up step must be the no-op it is after
+    # scripts/setup.sh (as in CI), or it would reinstall the package from the clone
+    import hashlib
+
+    stamp = REPO / ".venv" / ".nlosnet-setup"
+    want = hashlib.sha256((root / "pyproject.toml").read_bytes()
+                          + (root / "constraints.txt").read_bytes()).hexdigest()
+    if not stamp.exists() or stamp.read_text().strip() != want:
+        pytest.skip(".venv was not set up by scripts/setup.sh for this commit's "
+                    "pyproject.toml (run it first)")
     (root / ".venv").symlink_to(REPO / ".venv")
     cmds = _quickstart_commands()
     assert len(cmds) >= 10

@@ -347,6 +347,10 @@ class DatasetFile:
             metadata={"dataset": str(self.path), "index": i, "seed": int(self.seed(i))},
             source=f"{self.path}[{i}]", **self._geo)
 
+    def has_field(self, name: str) -> bool:
+        """Whether the file holds the per-sample array ``name`` (e.g. ``transient_clean``)."""
+        return name in self._h5
+
     def ground_truth(self, i: int) -> dict[str, np.ndarray]:
         """``{'depth', 'mask', 'albedo'}`` maps ``(H, W)`` of sample ``i``."""
         return {name: self._sample(name, i) for name in GT_FIELDS}

@@ -30,6 +30,18 @@ DIRECT_LIGHT_BINS = 600
 """Native bins the authors' code zeroes (``z_trim = 600``): direct light, 0.36 m of depth."""
 
 
+def rect_to_transient(rect: np.ndarray) -> np.ndarray:
+    """``rect_data (N, N, T)`` -> ``transient (T, H, W)`` in memory order:
+    ``transient[t, iy, ix] = rect[N-1-ix, N-1-iy, t]`` (the module docstring's mapping)."""
+    return np.ascontiguousarray(np.transpose(np.asarray(rect)[::-1, ::-1, :], (2, 1, 0)))
+
+
+def transient_to_rect(transient: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`rect_to_transient`: ``(T, H, W)`` -> ``rect_data (N, N, T)``
+    (to write a capture as a Stanford file)."""
+    return np.ascontiguousarray(np.transpose(np.asarray(transient), (2, 1, 0))[::-1, ::-1, :])
+
+
 def _load_mat5(path):
     import scipy.io
 
@@ -89,8 +101,7 @@ def read_stanford(path) -> Capture:
                            file=path, field="width")
     width = float(width.reshape(()))
     n = rect.shape[0]
-    # transient[t, iy, ix] = rect[N-1-ix, N-1-iy, t]
-    transient = np.ascontiguousarray(np.transpose(rect[::-1, ::-1, :], (2, 1, 0)))
+    transient = rect_to_transient(rect)
     delta_t = STANFORD_C * STANFORD_BIN_S
     return Capture(
         transient=transient, kind="confocal", sensor_grid_xyz=wall_grid(2 * width, n),

@@ -168,16 +168,12 @@ class UnrolledLCT(nn.Module):
         self.ev_log = evidence_gain(planes, gain) if evidence else None
 
     def _lipschitz(self, planes: int, iters: int = 30) -> float:
+        from baselines.iterative import largest_eigenvalue
+
         h, w = self.lct.hw
         v = torch.randn(1, planes, h, w, generator=torch.Generator().manual_seed(0),
                         dtype=torch.float64)
-        lam = 1.0
-        with torch.no_grad():
-            for _ in range(iters):
-                u = self.lct.A_adjoint(self.lct.A(v))
-                lam = float(u.norm())
-                v = u / lam
-        return lam
+        return largest_eigenvalue(lambda y: self.lct.A_adjoint(self.lct.A(y)), v, iters)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b = tau.shape[0]
