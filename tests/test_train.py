@@ -361,3 +361,113 @@ def test_an_untrained_lct_model_starts_at_the_lct_depth_of_a_plane(family, data)
         pred = model(clean)[:, 0].numpy()
     err = np.abs(pred - depth)[mask]
     assert np.median(err) < (GEOM.z_max - GEOM.z_min) / 8, np.median(err)
+
+
+def test_a_dataset_of_several_files_concatenates_them_and_refuses_another_geometry(
+        data, tmp_path):
+    from nlosnet.io.nlosnet_h5 import write_dataset
+    from train.config import load
+    from train.data import DatasetArrays
+
+    tr, va = data
+    both = DatasetArrays([tr, va])
+    one, two = DatasetArrays(tr), DatasetArrays(va)
+    assert len(both) == len(one) + len(two)
+    torch.testing.assert_close(both.clean, torch.cat([one.clean, two.clean]))
+    torch.testing.assert_close(both.per_point, torch.cat([one.per_point, two.per_point]))
+    assert torch.equal(both.mask, torch.cat([one.mask, two.mask]))
+    # a list in the config (a YAML flow sequence on the command line) is taken as it is
+    cfg = load(None, [f"data.train=[{tr}, {va}]", f"data.val={va}"])
+    assert cfg["data"]["train"] == [str(tr), str(va)]
+    # another bin width: refused, naming the file and the field
+    import h5py
+
+    with h5py.File(va, "r") as h5:
+        t = h5["transient"][()]
+        grid = h5["sensor_grid_xyz"][()]
+        d, m, a = h5["depth"][()], h5["mask"][()], h5["albedo"][()]
+    from nlosnet.capture import Capture
+
+    other = tmp_path / "other.h5"
+    write_dataset(other, Capture(transient=t[0], kind="confocal", sensor_grid_xyz=grid,
+                                 delta_t=2 * GEOM.delta_t), t, d, m, a,
+                  seeds=list(range(len(t))), scene_specs=[{}] * len(t),
+                  extra={"transient_clean": t})
+    with pytest.raises(ValueError, match=r"other\.h5: field 'delta_t'"):
+        DatasetArrays([tr, other])
+
+
+def test_transpose_augmentation_swaps_transient_and_maps_together(data):
+    from baselines import ThreeBounceOperator, VoxelGrid
+    from nlosnet.grids import wall_grid
+    from train.data import DatasetArrays, batches
+
+    # the symmetry it relies on: on a square confocal grid, A(rho^T) = A(rho)^T
+    grid = wall_grid(GEOM.wall_size, GEOM.n_points)
+    c = torch.as_tensor(grid[0, :, 0])
+    vox = VoxelGrid(c, c, torch.linspace(0.35, 0.85, 5, dtype=torch.float64))
+    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox, GEOM.n_bins,
+                             GEOM.delta_t)
+    rho = torch.rand(1, 5, 8, 8, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    rho[..., :4] *= 0.1  # not symmetric itself
+    swapped_scene, swapped_data = op.A(rho.transpose(-1, -2)), op.A(rho).transpose(-1, -2)
+    # the same light per point; arrival times equal up to a path on a bin edge landing in
+    # the neighbouring bin (cumulative counts within 5 %; untransposed they differ by ~50 %)
+    torch.testing.assert_close(swapped_scene.sum(1), swapped_data.sum(1))
+    cum = swapped_scene.cumsum(1)
+    assert (cum - swapped_data.cumsum(1)).abs().max() < 0.05 * cum.abs().max()
+    assert (cum - op.A(rho).cumsum(1)).abs().max() > 0.3 * cum.abs().max()
+    ds = DatasetArrays(data[0])
+    plain = _cfg(data, **{"batch_size": 8})
+    plain["data"]["flips"] = False
+    swap = {**plain, "data": {**plain["data"], "transpose": True}}
+    swapped = 0
+    for (t0, d0, a0, m0), (t1, d1, a1, m1) in zip(batches(ds, plain, 1, train=True),
+                                                  batches(ds, swap, 1, train=True),
+                                                  strict=True):
+        if torch.equal(t0, t1):
+            assert torch.equal(d0, d1) and torch.equal(m0, m1)
+            continue
+        swapped += 1
+        for x0, x1 in ((t0, t1), (d0, d1), (a0, a1), (m0, m1)):
+            assert torch.equal(x0.transpose(-1, -2), x1)
+    assert swapped >= 1
+
+
+def test_depth_distribution_targets_have_the_depth_as_mean_and_the_loss_trains(data):
+    from train.loop import _slab_head, depth_distribution_loss, depth_targets, losses
+
+    z = torch.linspace(0.3, 0.9, 7, dtype=torch.float64)
+    depth = torch.tensor([[[0.3, 0.41], [0.65, 0.9]]], dtype=torch.float64)
+    q = depth_targets(depth, z)
+    assert q.shape == (1, 7, 2, 2)
+    torch.testing.assert_close(q.sum(1), torch.ones_like(depth))
+    torch.testing.assert_close((q * z.view(1, -1, 1, 1)).sum(1), depth)
+    assert (q > 0).sum(1).max() <= 2  # two neighbouring slabs at most
+    # the loss is smallest at the target itself and off the mask it is not counted
+    logits = torch.log(q.clamp_min(1e-9))
+    m = torch.ones_like(depth, dtype=torch.bool)
+    best = depth_distribution_loss(logits, z, depth, m)
+    assert best < depth_distribution_loss(torch.zeros_like(logits), z, depth, m)
+    assert depth_distribution_loss(torch.zeros_like(logits), z, depth, ~m) == 0
+    # in a model: the slab logits are kept and a few steps lower the combined loss
+    torch.manual_seed(0)
+    model = build_model("physics", GEOM, **TINY["physics"])
+    cfg = _cfg(data, "physics")
+    cfg["loss"]["depth_ce"] = 0.05
+    head = _slab_head(model, cfg)
+    from train.data import DatasetArrays, batches
+
+    tau, d, a, mm = next(batches(DatasetArrays(data[0]), cfg, 1, train=True))
+    opt = torch.optim.Adam(model.parameters(), 1e-3)
+    first = None
+    for _ in range(4):
+        loss = losses(model(tau), d, a, mm, cfg["loss"], head.logits, head.z)
+        first = loss.item() if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert head.logits.shape == (8, TINY["physics"]["planes"], 8, 8)
+    assert losses(model(tau), d, a, mm, cfg["loss"], head.logits, head.z).item() < first
+    with pytest.raises(ValueError, match="loss.depth_ce"):
+        _slab_head(build_model("unet", GEOM, **TINY["unet"]), cfg)

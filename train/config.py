@@ -3,13 +3,17 @@
 Keys::
 
     model:  family (unet | physics | unrolled), options (passed to the model)
-    data:   train, val (dataset files), photons ([min, max] per scan point, drawn log-uniformly
-            per sample and epoch from the clean transient; null: use the stored noisy one),
-            background ([min, max], fraction of the budget), flips (random wall-axis flips)
+    data:   train, val (a dataset file, or a list of files of one geometry), photons
+            ([min, max] per scan point, drawn log-uniformly per sample and epoch from the
+            clean transient; null: use the stored noisy one),
+            background ([min, max], fraction of the budget), flips (random wall-axis flips),
+            transpose (random x <-> y swaps of a square scan)
     optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min
     loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
             depth_norm (l1 | rmse | huber: the masked depth penalty; rmse is the metric the
-            bars are stated in, l1 favours the MAE), huber_m (the Huber transition, m)
+            bars are stated in, l1 favours the MAE), huber_m (the Huber transition, m),
+            depth_ce (weight of a cross-entropy on the soft-argmax depth distribution;
+            models with a slab head only)
     seed, threads
 """
 
@@ -21,10 +25,11 @@ from pathlib import Path
 DEFAULT = {
     "model": {"family": "unet", "options": {}},
     "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
-             "flips": True},
+             "flips": True, "transpose": False},
     "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
               "time_budget_min": None},
-    "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3, "depth_norm": "l1", "huber_m": 0.05},
+    "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3, "depth_norm": "l1", "huber_m": 0.05,
+             "depth_ce": 0.0},
     "seed": 0,
     "threads": None,
 }

@@ -5,7 +5,8 @@
   Poisson-sampled (the SPAD model of conventions.md). The Poisson draws, the costliest part of
   a training step on a CPU, run on a small thread pool, one generator per item.
 - Flips of the wall axes: a confocal scan of a wall centred at the origin is symmetric under
-  x -> -x and y -> -y; transient and ground-truth maps flip together.
+  x -> -x and y -> -y; transient and ground-truth maps flip together. With ``transpose``, a
+  square scan is also swapped x <-> y (the eight symmetries of the square grid).
 
 All randomness comes from ``(seed, epoch, batch)``, so a resumed run draws exactly what an
 uninterrupted one would.
@@ -14,6 +15,7 @@ uninterrupted one would.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -22,34 +24,84 @@ from baselines.filters import JITTER_FWHM_M, temporal_jitter
 
 
 class DatasetArrays:
-    """A dataset file loaded into memory: noisy transients, the clean ones blurred by the
-    detector jitter (``clean``: ready for :func:`spad_resample`) and ground truth."""
+    """One dataset file, or several of one capture geometry, loaded into memory: noisy
+    transients, the clean ones blurred by the detector jitter (``clean``: ready for
+    :func:`spad_resample`) and ground truth.
+
+    ``path``: a file or a list of files (their samples concatenated in order, for example a
+    split rendered in parts with different ``--seed``). Files whose scan grid, bins, bin width,
+    time origin or capture kind differ from the first file's are refused, naming the file and
+    the field.
+    """
 
     def __init__(self, path, jitter_fwhm: float = JITTER_FWHM_M):
-        import h5py
-
-        from nlosnet.io.nlosnet_h5 import DatasetFile
-
-        with DatasetFile(path) as ds:
-            self.geometry_capture = ds.capture(0)
-            self.metadata = ds.metadata
-        with h5py.File(path, "r") as h5:
-            self.noisy = torch.from_numpy(h5["transient"][()].astype(np.float32))
-            clean = h5["transient_clean"][()] if "transient_clean" in h5 else None
-            self.clean = None if clean is None else torch.from_numpy(clean.astype(np.float32))
-            self.depth = torch.from_numpy(h5["depth"][()].astype(np.float32))
-            self.albedo = torch.from_numpy(h5["albedo"][()].astype(np.float32))
-            self.mask = torch.from_numpy(h5["mask"][()].astype(bool))
+        paths = [path] if isinstance(path, (str, Path)) else list(path)
+        if not paths:
+            raise ValueError("dataset: expected at least one file")
+        parts = [_load_file(p) for p in paths]
+        first = parts[0]
+        for q in parts[1:]:
+            _check_same_geometry(first, q)
+        self.geometry_capture = first["capture"]
+        self.metadata = first["metadata"]
+        self.noisy = _cat([q["noisy"] for q in parts])
+        have = [q["clean"] is not None for q in parts]
+        if any(have) and not all(have):
+            missing = next(q["path"] for q in parts if q["clean"] is None)
+            raise ValueError(f"{missing}: field 'transient_clean' missing; the other files "
+                             "have it (photon-budget resampling needs it in every file)")
+        self.clean = _cat([q["clean"] for q in parts]) if all(have) else None
+        self.depth = _cat([q["depth"] for q in parts])
+        self.albedo = _cat([q["albedo"] for q in parts])
+        self.mask = _cat([q["mask"] for q in parts])
         self.delta_t = float(self.geometry_capture.delta_t)
         if self.clean is not None:
             for i in range(0, len(self.clean), 64):  # in place, in chunks: bounded memory
                 c = self.clean[i:i + 64]
                 c.copy_(temporal_jitter(c, self.delta_t, jitter_fwhm).clamp_min(0))
             self.per_point = self.clean.flatten(2).sum(1).mean(1).clamp_min(1e-30)
-        self.path = str(path)
+        self.paths = [str(p) for p in paths]
+        self.path = self.paths[0] if len(self.paths) == 1 else ",".join(self.paths)
 
     def __len__(self) -> int:
         return self.noisy.shape[0]
+
+
+def _load_file(path) -> dict:
+    import h5py
+
+    from nlosnet.io.nlosnet_h5 import DatasetFile
+
+    with DatasetFile(path) as ds:
+        cap, meta = ds.capture(0), ds.metadata
+    with h5py.File(path, "r") as h5:
+        clean = h5["transient_clean"][()] if "transient_clean" in h5 else None
+        return {"path": str(path), "capture": cap, "metadata": meta,
+                "noisy": torch.from_numpy(h5["transient"][()].astype(np.float32)),
+                "clean": None if clean is None else torch.from_numpy(clean.astype(np.float32)),
+                "depth": torch.from_numpy(h5["depth"][()].astype(np.float32)),
+                "albedo": torch.from_numpy(h5["albedo"][()].astype(np.float32)),
+                "mask": torch.from_numpy(h5["mask"][()].astype(bool))}
+
+
+def _check_same_geometry(a: dict, b: dict) -> None:
+    ca, cb = a["capture"], b["capture"]
+    fields = (("capture kind", ca.kind, cb.kind), ("n_bins", ca.n_bins, cb.n_bins),
+              ("delta_t", ca.delta_t, cb.delta_t), ("t_start", ca.t_start, cb.t_start))
+    for name, va, vb in fields:
+        if va != vb:
+            raise ValueError(f"{b['path']}: field '{name}' is {vb!r}, but {a['path']} has "
+                             f"{va!r}; the files of one dataset must share the capture "
+                             "geometry")
+    ga, gb = np.asarray(ca.sensor_grid_xyz), np.asarray(cb.sensor_grid_xyz)
+    if ga.shape != gb.shape or not np.allclose(ga, gb, atol=1e-9):
+        raise ValueError(f"{b['path']}: field 'sensor_grid_xyz' differs from {a['path']} "
+                         f"(shape {gb.shape} vs {ga.shape}); the files of one dataset must "
+                         "share the scan grid")
+
+
+def _cat(xs: list) -> torch.Tensor:
+    return xs[0] if len(xs) == 1 else torch.cat(xs)
 
 
 def _generator(*key: int) -> torch.Generator:
@@ -114,4 +166,7 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
             dims = [i for i, f in ((-2, fy), (-1, fx)) if f]
             if dims:
                 tau, d, a, m = (x.flip(dims) for x in (tau, d, a, m))
+        if train and cfg["data"].get("transpose") and tau.shape[-1] == tau.shape[-2]:
+            if bool(torch.rand(1, generator=gen) < 0.5):
+                tau, d, a, m = (x.transpose(-1, -2) for x in (tau, d, a, m))
         yield tau, d, a, m

@@ -55,9 +55,41 @@ def git_hash() -> str | None:
         return None
 
 
-def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict) -> torch.Tensor:
+def depth_targets(depth: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """``(B, H, W)`` depths -> ``(B, K, H, W)`` targets over the slab centres ``z (K,)``
+    (increasing): each depth split linearly between its two neighbouring centres, so that the
+    target's mean is the depth itself (clamped to ``[z_0, z_{K-1}]``)."""
+    k = z.numel()
+    d = depth.clamp(float(z[0]), float(z[-1]))
+    i = torch.searchsorted(z.contiguous(), d.contiguous()).clamp(1, k - 1)
+    lo, hi = z[i - 1], z[i]
+    w_hi = ((d - lo) / (hi - lo)).clamp(0, 1)
+    q = torch.zeros(depth.shape[0], k, *depth.shape[1:], dtype=depth.dtype,
+                    device=depth.device)
+    q.scatter_(1, (i - 1).unsqueeze(1), (1 - w_hi).unsqueeze(1))
+    q.scatter_add_(1, i.unsqueeze(1), w_hi.unsqueeze(1))
+    return q
+
+
+def depth_distribution_loss(logits: torch.Tensor, z: torch.Tensor, depth, mask):
+    """Masked cross-entropy of the slab softmax ``logits (B, K, H, W)`` against
+    :func:`depth_targets`: a proper scoring rule, so the softmax learns a calibrated
+    distribution whose mean (the soft-argmax depth) is the squared-error optimum; it
+    supervises every slab logit, not only their mean (as in stereo matching with soft
+    argmax heads, e.g. Zhang et al., "Adaptive unimodal cost volume filtering", AAAI 2020)."""
+    m = mask.float()
+    q = depth_targets(depth, z.to(depth.dtype).flatten())
+    ce = -(q * torch.log_softmax(logits, 1)).sum(1)
+    return (ce * m).sum() / m.sum().clamp_min(1.0)
+
+
+def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict,
+           logits: torch.Tensor | None = None, z: torch.Tensor | None = None
+           ) -> torch.Tensor:
     """Masked depth (L1, RMSE or Huber, in m) + masked L1 albedo + BCE mask (weights and the
-    depth norm from the config's ``loss`` section)."""
+    depth norm from the config's ``loss`` section), plus ``depth_ce`` times
+    :func:`depth_distribution_loss` when the model's slab ``logits`` and centres ``z`` are
+    given."""
     m = mask.float()
     denom = m.sum().clamp_min(1.0)
     err = pred[:, 0] - depth
@@ -75,7 +107,26 @@ def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict) -> torch.Tens
         l_depth = (l_depth + 1e-12).sqrt()
     l_alb = ((pred[:, 1] - albedo).abs() * m).sum() / denom
     l_mask = F.binary_cross_entropy_with_logits(pred[:, 2], m)
-    return weights["depth"] * l_depth + weights["albedo"] * l_alb + weights["mask"] * l_mask
+    total = weights["depth"] * l_depth + weights["albedo"] * l_alb + weights["mask"] * l_mask
+    w_ce = float(weights.get("depth_ce") or 0.0)
+    if w_ce and logits is not None:
+        total = total + w_ce * depth_distribution_loss(logits, z, depth, mask)
+    return total
+
+
+def _slab_head(model, cfg: dict):
+    """The model's soft-argmax head when ``loss.depth_ce`` asks for it (its logits kept)."""
+    if not float(cfg["loss"].get("depth_ce") or 0.0):
+        return None
+    head = getattr(model, "head", None)
+    if head is None or not getattr(head, "depth_bins", 0):
+        from train.config import TrainConfigError
+
+        raise TrainConfigError("config key 'loss.depth_ce': needs a model whose depth is a "
+                               "soft argmax over slabs (physics, unrolled, or unet with "
+                               "depth_bins > 0)")
+    head.keep_logits = True
+    return head
 
 
 def map_metrics(pred: torch.Tensor, depth, albedo, mask) -> dict:
@@ -171,6 +222,7 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
         log.info("%s: resuming after epoch %d", out, state["epoch"])
     elif resume:
         log.info("%s: nothing to resume; starting afresh", out)
+    head = _slab_head(model, cfg)
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)
@@ -190,7 +242,9 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
                    file=sys.stderr, disable=not progress or rank != 0, dynamic_ncols=True)
         total, count = 0.0, 0
         for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world):
-            loss = losses(net(tau), d, a, m, cfg["loss"])
+            pred = net(tau)
+            loss = losses(pred, d, a, m, cfg["loss"],
+                          *((head.logits, head.z) if head is not None else ()))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -68,13 +68,16 @@ class MapsHead(nn.Module):
     ``depth_bins = K`` (``D = K``): ``K`` logits over equal depth slabs; depth is the
     softmax-weighted mean of the slab centres (a soft argmax, as in Kendall et al., ICCV 2017,
     for stereo), which can switch sharply between neighbouring pixels at a depth edge.
-    Channel order: depth channel(s), albedo, mask.
+    Channel order: depth channel(s), albedo, mask. With ``keep_logits`` set (training with
+    ``loss.depth_ce``) the last slab logits ``(B, K, H, W)`` stay in ``logits``.
     """
 
     def __init__(self, z_min: float, z_max: float, depth_bins: int = 0):
         super().__init__()
         self.z_min, self.z_max = float(z_min), float(z_max)
         self.depth_bins = int(depth_bins)
+        self.keep_logits = False  # training with a loss on the depth distribution sets it
+        self.logits: torch.Tensor | None = None
         if self.depth_bins:  # the slab centres are the LCT models' depth planes
             from baselines.methods import plane_centres
 
@@ -90,6 +93,8 @@ class MapsHead(nn.Module):
         d = max(1, self.depth_bins)
         if self.depth_bins:  # softmax written out: ONNX Runtime's Softmax over axis 1
             logit = raw[:, :d]  # transposes and takes ~6x longer
+            if self.keep_logits:
+                self.logits = logit
             e = torch.exp(logit - logit.amax(1, keepdim=True))
             depth = (e * self.z).sum(1, keepdim=True) / e.sum(1, keepdim=True)
         else:
