@@ -60,8 +60,7 @@ class DatasetArrays:
                 c = self.clean[i:i + 64]
                 c.copy_(temporal_jitter(c, self.delta_t, jitter_fwhm).clamp_min(0))
             self.per_point = self.clean.flatten(2).sum(1).mean(1).clamp_min(1e-30)
-        self.paths = [str(p) for p in paths]
-        self.path = self.paths[0] if len(self.paths) == 1 else ",".join(self.paths)
+        self.path = ",".join(str(p) for p in paths)
 
     def __len__(self) -> int:
         return self.noisy.shape[0]
