@@ -1,15 +1,18 @@
 # The shipped U-Net (nlosnet/zoo/unet_confocal32): confocal 32x32 scans of a 1 m wall,
-# 256 bins of 1 cm, objects in z = [0.3, 1.2] m. Datasets: `nlosnet data-gen` defaults.
+# 256 bins of 1 cm, objects in z = [0.3, 1.2] m. Same data, augmentation and 29-minute
+# budget as the shipped physics model (train/configs/physics_confocal32.yaml): the default
+# train split plus 2000 scenes rendered with --seed 1; 22 epochs take 23 min on 2 cores.
 model:
   family: unet
   options: {encoder: spatial, depth_bins: 64, evidence: true}
 data:
-  train: data/default_train.h5
+  train: [data/default_train.h5, data/seed1_train.h5]
   val: data/default_val.h5
   photons: [100.0, 1.0e+5]   # per scan point, log-uniform, redrawn every epoch
   background: [0.0, 1.0]     # fraction of the photon budget, uniform over the bins
   flips: true
-optim: {lr: 2.0e-3, batch_size: 16, epochs: 42, patience: 50, time_budget_min: 29}
-loss: {depth: 1.0, albedo: 0.5, mask: 0.3, depth_norm: rmse}
+  transpose: true
+optim: {lr: 2.0e-3, batch_size: 16, epochs: 22, patience: 50, time_budget_min: 29}
+loss: {depth: 1.0, albedo: 0.5, mask: 0.3, depth_norm: rmse, depth_ce: 0.03}
 seed: 0
 threads: 2

@@ -1,15 +1,17 @@
 # The unrolled model (3 data-consistency steps with the LCT model and its adjoint,
-# learned regularisers), same data and time budget as the shipped U-Net (issue 5).
+# learned regularisers), same data, augmentation and 29-minute budget as the shipped
+# physics model (issue 5): 9 epochs of 3000 scenes take 25 min on 2 cores.
 model:
   family: unrolled
   options: {iterations: 3, planes: 32, time_binning: 4}
 data:
-  train: data/default_train.h5
+  train: [data/default_train.h5, data/seed1_train.h5]
   val: data/default_val.h5
   photons: [100.0, 1.0e+5]   # per scan point, log-uniform, redrawn every epoch
   background: [0.0, 1.0]     # fraction of the photon budget, uniform over the bins
   flips: true
-optim: {lr: 2.0e-3, batch_size: 16, epochs: 18, patience: 30, time_budget_min: 29}
-loss: {depth: 1.0, albedo: 0.5, mask: 0.3, depth_norm: rmse}
+  transpose: true
+optim: {lr: 2.0e-3, batch_size: 16, epochs: 9, patience: 50, time_budget_min: 29}
+loss: {depth: 1.0, albedo: 0.5, mask: 0.3, depth_norm: rmse, depth_ce: 0.03}
 seed: 0
 threads: 2
