@@ -23,23 +23,22 @@ import numpy as np
 
 
 def pixel_kinds(depth: np.ndarray, mask: np.ndarray, jump: float) -> dict[str, np.ndarray]:
-    """Boolean ``(N, H, W)`` maps of the depth-jump, silhouette and other masked pixels."""
-    m = mask.astype(bool)
-    sil = np.zeros_like(m)
-    jmp = np.zeros_like(m)
-    h, w = m.shape[1:]
-    for axis in (1, 2):
-        for step in (1, -1):
-            nm = np.roll(m, step, axis)
-            nd = np.roll(depth, step, axis)
-            valid = np.ones_like(m)
-            edge = 0 if step == 1 else (h if axis == 1 else w) - 1
-            idx = [slice(None)] * 3
-            idx[axis] = edge  # np.roll wraps: that neighbour is not real
-            valid[tuple(idx)] = False
-            sil |= m & ~nm & valid
-            jmp |= m & nm & valid & (np.abs(depth - nd) > jump)
-    return {"depth jump": jmp, "silhouette": sil & ~jmp, "other": m & ~sil & ~jmp}
+    """Boolean ``(N, H, W)`` maps of the depth-jump, silhouette and other masked pixels of a
+    bool ``mask``."""
+    sil = np.zeros_like(mask)
+    jmp = np.zeros_like(mask)
+    for axis in (1, 2):  # each pair of 4-neighbours along rows, then columns
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        lo, hi = tuple(lo), tuple(hi)
+        both = mask[lo] & mask[hi]
+        step = both & (np.abs(depth[lo] - depth[hi]) > jump)
+        jmp[lo] |= step
+        jmp[hi] |= step
+        sil[lo] |= mask[lo] & ~mask[hi]
+        sil[hi] |= mask[hi] & ~mask[lo]
+    return {"depth jump": jmp, "silhouette": sil & ~jmp, "other": mask & ~sil & ~jmp}
 
 
 def border_rings(shape: tuple[int, int, int], mask: np.ndarray) -> dict[str, np.ndarray]:
@@ -47,13 +46,11 @@ def border_rings(shape: tuple[int, int, int], mask: np.ndarray) -> dict[str, np.
     iy, ix = np.arange(h)[:, None], np.arange(w)[None, :]
     ring = np.minimum(np.minimum(iy, h - 1 - iy), np.minimum(ix, w - 1 - ix))
     ring = np.broadcast_to(ring, shape)
-    m = mask.astype(bool)
-    return {"border ring 0": m & (ring == 0), "border ring 1": m & (ring == 1),
-            "inner": m & (ring >= 2)}
+    return {"border ring 0": mask & (ring == 0), "border ring 1": mask & (ring == 1),
+            "inner": mask & (ring >= 2)}
 
 
-def split_rows(name: str, err: np.ndarray, parts: dict[str, np.ndarray], mask: np.ndarray):
-    m = mask.astype(bool)
+def split_rows(name: str, err: np.ndarray, parts: dict[str, np.ndarray], m: np.ndarray):
     total = float((err[m] ** 2).sum())
     rows = [(name, "all", 1.0, 1.0, 1000 * np.sqrt((err[m] ** 2).mean()))]
     for kind, sel in parts.items():
@@ -75,24 +72,25 @@ def main(argv=None) -> int:
     ap.add_argument("--jump", type=float, default=0.08, help="depth jump threshold (m)")
     args = ap.parse_args(argv)
 
+    import h5py
     import torch
 
     from nlosnet.io.nlosnet_h5 import DatasetFile
     from nlosnet.models import load_checkpoint
     from nlosnet.reconstruct import reconstruct_capture
 
-    with DatasetFile(args.test) as ds:
-        n = min(args.n, len(ds))
-        caps = [ds.capture(i, "transient_clean") for i in range(n)]
-    import h5py
-
+    with DatasetFile(args.test) as ds:  # geometry once; samples as in bench_models.py
+        tmpl = ds.capture(0)
     with h5py.File(args.test, "r") as h5:
+        n = min(args.n, h5["transient"].shape[0])
+        clean = h5["transient_clean"][:n].astype(np.float32)
         depth, mask = h5["depth"][:n], h5["mask"][:n].astype(bool)
-        tau = torch.from_numpy(h5["transient_clean"][:n].astype(np.float32))
+    tau = torch.from_numpy(clean)
     preds = {}
     for method in args.methods:
-        preds[method] = np.stack([np.asarray(reconstruct_capture(c, method).depth)
-                                  for c in caps])
+        preds[method] = np.stack([
+            np.asarray(reconstruct_capture(tmpl.replace(transient=clean[i]), method).depth)
+            for i in range(n)])
     for path in args.model:
         model = load_checkpoint(path).eval()
         with torch.no_grad():
