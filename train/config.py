@@ -7,7 +7,9 @@ Keys::
             ([min, max] per scan point, drawn log-uniformly per sample and epoch from the
             clean transient; null: use the stored noisy one),
             background ([min, max], fraction of the budget), flips (random wall-axis flips),
-            transpose (random x <-> y swaps of a square scan)
+            transpose (random x <-> y swaps of a square scan), cache (0, or K: draw K
+            photon-budget realisations per scene once and cache the model's parameter-free
+            front end, :class:`train.data.PreparedCache`; physics with features: 0)
     optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min
     loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
             depth_norm (l1 | rmse | huber: the masked depth penalty; rmse is the metric the
@@ -25,7 +27,7 @@ from pathlib import Path
 DEFAULT = {
     "model": {"family": "unet", "options": {}},
     "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
-             "flips": True, "transpose": False},
+             "flips": True, "transpose": False, "cache": 0},
     "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
               "time_budget_min": None},
     "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3, "depth_norm": "l1", "huber_m": 0.05,
@@ -124,6 +126,10 @@ def check(cfg: dict) -> None:
         if not isinstance(o[k], (int, float)) or o[k] <= 0:
             raise TrainConfigError(f"config key 'optim.{k}': expected a positive number, got "
                                    f"{o[k]!r}")
+    c = cfg["data"].get("cache") or 0
+    if isinstance(c, bool) or not isinstance(c, int) or c < 0:
+        raise TrainConfigError(f"config key 'data.cache': expected a whole number of "
+                               f"realisations >= 0, got {c!r}")
     ph = cfg["data"]["photons"]
     if ph is not None and (not isinstance(ph, (list, tuple)) or len(ph) != 2
                            or not 0 < ph[0] <= ph[1]):

@@ -8,6 +8,14 @@
   x -> -x and y -> -y; transient and ground-truth maps flip together. With ``transpose``, a
   square scan is also swapped x <-> y (the eight symmetries of the square grid).
 
+- Realisation cache (``data.cache: K``): for a model whose front end is parameter-free
+  (:meth:`nlosnet.models.LCTNet.prepare`: the LCT, profiles and log counts), ``K``
+  photon-budget realisations of every training scene are drawn once and passed through the
+  front end once (:class:`PreparedCache`, float16); each epoch then draws one realisation
+  per scene and flips/transposes the prepared inputs, which the symmetric scan makes the
+  same as flipping the transient. A step is then only the learned layers: on a CPU the
+  Poisson draws and the LCT were two thirds of it.
+
 All randomness comes from ``(seed, epoch, batch)``, so a resumed run draws exactly what an
 uninterrupted one would.
 """
@@ -15,6 +23,7 @@ uninterrupted one would.
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -135,9 +144,59 @@ def spad_resample(jittered: torch.Tensor, per_point: torch.Tensor, photons, back
     return _poisson(lam, item_gens, threads)
 
 
+class PreparedCache:
+    """``K`` photon-budget realisations of every scene of ``data``, through ``prepare``.
+
+    ``inputs``: ``(K, N, C, H, W)`` float16, ``prepare(spad_resample(...))`` for each
+    realisation ``r`` and scene (budgets and backgrounds drawn as in training, from
+    ``(seed, r, chunk)``, so the cache depends on the seed only). Needs the clean transients.
+    ``seconds``: the time it took to build (a training run counts it in its budget).
+    """
+
+    CHUNK = 32
+
+    def __init__(self, data: DatasetArrays, prepare, k: int, photons, background,
+                 seed: int = 0, threads: int = 1, progress: bool = False):
+        import time
+
+        from tqdm import tqdm
+
+        if data.clean is None:
+            raise ValueError(f"{data.path}: field 'transient_clean' missing; data.cache "
+                             "needs the clean transients")
+        if int(k) < 1:
+            raise ValueError(f"data.cache: expected a number of realisations >= 1, got {k}")
+        t0 = time.perf_counter()
+        n, c = len(data), self.CHUNK
+        self.inputs = None
+        bar = tqdm(total=int(k) * math.ceil(n / c), desc="realisation cache", file=sys.stderr,
+                   disable=not progress, dynamic_ncols=True)
+        with torch.no_grad():
+            for r in range(int(k)):
+                for j, i0 in enumerate(range(0, n, c)):
+                    idx = torch.arange(i0, min(n, i0 + c))
+                    gen = _generator(seed, 7, r, j)
+                    item_gens = [_generator(seed, 7, r, j, q) for q in range(len(idx))]
+                    tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
+                                        background, gen, item_gens, threads)
+                    z = prepare(tau)
+                    if self.inputs is None:
+                        self.inputs = torch.empty((int(k), n, *z.shape[1:]),
+                                                  dtype=torch.float16)
+                    self.inputs[r, idx] = z.to(torch.float16)
+                    bar.update(1)
+        bar.close()
+        self.k = int(k)
+        self.seconds = time.perf_counter() - t0
+
+
 def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: int = 0,
-            world: int = 1):
-    """Yield ``(tau, depth, albedo, mask)`` batches for one epoch (this rank's share)."""
+            world: int = 1, cache: PreparedCache | None = None):
+    """Yield ``(tau, depth, albedo, mask)`` batches for one epoch (this rank's share).
+
+    With a training ``cache``, the first entry is instead the prepared inputs of one cached
+    realisation per scene (``(B, C, H, W)`` float32), drawn from ``(seed, epoch, batch)``.
+    """
     n = len(data)
     bs = int(cfg["optim"]["batch_size"])
     seed = int(cfg["seed"])
@@ -153,7 +212,10 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
             continue
         idx = torch.as_tensor(order[j * bs:(j + 1) * bs])
         gen = _generator(seed, epoch, j, 1 if train else 2)
-        if train and photons is not None and data.clean is not None:
+        if train and cache is not None:
+            r = torch.randint(cache.k, (len(idx),), generator=_generator(seed, epoch, j, 4))
+            tau = cache.inputs[r, idx].float()
+        elif train and photons is not None and data.clean is not None:
             item_gens = [_generator(seed, epoch, j, 3, k) for k in range(len(idx))]
             tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
                                 cfg["data"]["background"], gen, item_gens, threads)

@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from train.data import DatasetArrays, batches
+from train.data import DatasetArrays, PreparedCache, batches
 
 log = logging.getLogger(__name__)
 METRIC_FIELDS = ("epoch", "train_loss", "val_loss", "val_depth_rmse_m", "val_depth_mae_m",
@@ -96,12 +96,12 @@ def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict,
     norm = weights.get("depth_norm", "l1")
     if norm == "l1":
         pen = err.abs()
-    elif norm == "rmse":  # root of the masked mean square: in m like L1, the bars' metric
+    elif norm in ("rmse", "mse"):  # rmse: root of the masked mean square, in m like L1
         pen = err ** 2
     elif norm == "huber":
         pen = F.huber_loss(pred[:, 0], depth, reduction="none", delta=float(weights["huber_m"]))
     else:
-        raise ValueError(f"loss.depth_norm: expected l1, rmse or huber, got {norm!r}")
+        raise ValueError(f"loss.depth_norm: expected l1, rmse, mse or huber, got {norm!r}")
     l_depth = (pen * m).sum() / denom
     if norm == "rmse":
         l_depth = (l_depth + 1e-12).sqrt()
@@ -127,6 +127,35 @@ def _slab_head(model, cfg: dict):
                                "depth_bins > 0)")
     head.keep_logits = True
     return head
+
+
+class _Prepared(torch.nn.Module):
+    """``model.forward_prepared`` as a module's forward (for DDP around cached inputs)."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, z):
+        return self.model.forward_prepared(z)
+
+
+def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool):
+    """The :class:`train.data.PreparedCache` that ``data.cache`` asks for, or None."""
+    from train.config import TrainConfigError
+
+    k = int(cfg["data"].get("cache") or 0)
+    if not k:
+        return None
+    if not getattr(model, "has_fixed_front", False):
+        raise TrainConfigError("config key 'data.cache': needs a model with a parameter-free "
+                               "front end (family physics with features: 0)")
+    if cfg["data"]["photons"] is None or data.clean is None:
+        raise TrainConfigError("config key 'data.cache': needs data.photons and training "
+                               "files with transient_clean (it caches photon-budget draws)")
+    threads = max(1, int(cfg.get("threads") or torch.get_num_threads()))
+    return PreparedCache(data, model.prepare, k, cfg["data"]["photons"],
+                         cfg["data"]["background"], int(cfg["seed"]), threads, progress)
 
 
 def map_metrics(pred: torch.Tensor, depth, albedo, mask) -> dict:
@@ -223,9 +252,14 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
     elif resume:
         log.info("%s: nothing to resume; starting afresh", out)
     head = _slab_head(model, cfg)
-    net = model
+    cache = _build_cache(model, tr_data, cfg, progress and rank == 0)
+    if cache is not None:
+        state["elapsed"] += cache.seconds  # the budget covers the cache
+        log.info("realisation cache: %d x %d scenes in %.1f s", cache.k, len(tr_data),
+                 cache.seconds)
+    net = model if cache is None else _Prepared(model)
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model)
+        net = torch.nn.parallel.DistributedDataParallel(net)
     if rank == 0:
         _atomic_bytes(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
     n_batches = len(tr_data) // int(cfg["optim"]["batch_size"])
@@ -241,7 +275,8 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
         bar = tqdm(total=math.ceil(n_batches / world), desc=f"epoch {ep}/{epochs}",
                    file=sys.stderr, disable=not progress or rank != 0, dynamic_ncols=True)
         total, count = 0.0, 0
-        for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world):
+        for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world,
+                                    cache=cache):
             pred = net(tau)
             loss = losses(pred, d, a, m, cfg["loss"],
                           *((head.logits, head.z) if head is not None else ()))

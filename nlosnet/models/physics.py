@@ -113,18 +113,46 @@ class LCTNet(nn.Module):
                           levels, norm)
         self.ev_log = evidence_gain(planes, gain) if evidence else None
 
+    @property
+    def has_fixed_front(self) -> bool:
+        """True when everything before the learned layers is parameter-free (``features =
+        0``): :meth:`prepare` then holds the LCT, and training may compute it once per
+        photon-budget realisation (``data.cache``, :mod:`train.data`)."""
+        return self.embed is None
+
+    def prepare(self, tau: torch.Tensor) -> torch.Tensor:
+        """The parameter-free front end, ``(B, T, H, W) -> (B, P + 1 + T, H, W)``: the LCT
+        profiles (``P`` planes), the log brightness and the log-compressed counts, in that
+        order along channels (``features = 0`` only)."""
+        if not self.has_fixed_front:
+            raise ValueError("prepare: needs features = 0 (learned features feed the LCT)")
+        tau = subtract_background(tau, self.k_bg)
+        x, lin = lct_inputs(tau, self.binning)
+        profile, bright = point_profiles(self.lct(lin))
+        return torch.cat([profile, bright, x], 1)
+
+    def forward_prepared(self, z: torch.Tensor) -> torch.Tensor:
+        """The learned part on :meth:`prepare`'s output: ``(B, P + 1 + T, H, W) -> (B, 3, H,
+        W)``; ``forward(tau) == forward_prepared(prepare(tau))``."""
+        planes = self.head.depth_bins
+        profile, bright, x = z[:, :planes], z[:, planes:planes + 1], z[:, planes + 1:]
+        return self._learned(profile, bright, x, [])
+
+    def _learned(self, profile, bright, x, extra: list) -> torch.Tensor:
+        raw = self.net(torch.cat([profile, bright, *extra, self.encode(x)], 1))
+        return self.head(add_evidence(raw, profile, self.ev_log))
+
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b, t, h, w = tau.shape
         tau = subtract_background(tau, self.k_bg)
         x, lin = lct_inputs(tau, self.binning)
         profile, bright = point_profiles(self.lct(lin))
-        parts = [profile, bright]
+        extra = []
         if self.embed is not None:
             f = self.embed(bin_mean(x, self.binning))  # (B, F, T', H, W)
             vol = self.lct(f.reshape(b * self.features, -1, h, w))
-            parts.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
-        raw = self.net(torch.cat(parts + [self.encode(x)], 1))
-        return self.head(add_evidence(raw, profile, self.ev_log))
+            extra.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
+        return self._learned(profile, bright, x, extra)
 
 
 class UnrolledLCT(nn.Module):
