@@ -471,3 +471,93 @@ def test_depth_distribution_targets_have_the_depth_as_mean_and_the_loss_trains(d
     assert losses(model(tau), d, a, mm, cfg["loss"], head.logits, head.z).item() < first
     with pytest.raises(ValueError, match="loss.depth_ce"):
         _slab_head(build_model("unet", GEOM, **TINY["unet"]), cfg)
+
+
+FIXED = {**TINY["physics"], "features": 0}  # a physics model with a parameter-free front end
+
+
+def _physics_cfg(data, **data_over):
+    cfg = _cfg(data, family="physics")
+    cfg["model"]["options"] = dict(FIXED)
+    cfg["data"].update(data_over)
+    return cfg
+
+
+def test_the_prepared_front_end_gives_the_same_maps_and_flips_with_the_scan(data):
+    from train.data import DatasetArrays
+
+    torch.manual_seed(0)
+    model = build_model("physics", GEOM, **FIXED).eval()
+    assert model.has_fixed_front
+    tau = DatasetArrays(data[0]).noisy[:4]
+    with torch.no_grad():
+        z = model.prepare(tau)
+        assert z.shape == (4, 8 + 1 + GEOM.n_bins, 8, 8)
+        torch.testing.assert_close(model.forward_prepared(z), model(tau), rtol=0, atol=0)
+        # the symmetric scan: the front end of a flipped / transposed transient is the
+        # flipped / transposed front end (what lets the cache flip prepared inputs)
+        for op in (lambda x: x.flip(-1), lambda x: x.flip(-2), lambda x: x.transpose(-1, -2)):
+            torch.testing.assert_close(model.prepare(op(tau)), op(z), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="features = 0"):
+        build_model("physics", GEOM, **TINY["physics"]).prepare(tau)  # features 1
+
+
+def test_the_realisation_cache_holds_the_front_end_of_seeded_photon_draws(data):
+    from train.data import DatasetArrays, PreparedCache, batches, spad_resample
+    from train.data import _generator as key
+
+    torch.manual_seed(0)
+    model = build_model("physics", GEOM, **FIXED).eval()
+    ds = DatasetArrays(data[0])
+    cfg = _physics_cfg(data, cache=2)
+    cache = PreparedCache(ds, model.prepare, 2, cfg["data"]["photons"],
+                          cfg["data"]["background"], seed=0)
+    assert cache.inputs.shape == (2, 32, 8 + 1 + GEOM.n_bins, 8, 8)
+    assert cache.inputs.dtype == torch.float16
+    # realisation 1, first chunk: the same draws as spad_resample with the cache's keys
+    idx = torch.arange(0, 32)
+    tau = spad_resample(ds.clean[idx], ds.per_point[idx], cfg["data"]["photons"],
+                        cfg["data"]["background"], key(0, 7, 1, 0),
+                        [key(0, 7, 1, 0, q) for q in range(32)])
+    with torch.no_grad():
+        want = model.prepare(tau)
+    torch.testing.assert_close(cache.inputs[1].float(), want, rtol=2e-3, atol=2e-3)
+    assert not torch.equal(cache.inputs[0], cache.inputs[1])  # two different draws
+    again = PreparedCache(ds, model.prepare, 2, cfg["data"]["photons"],
+                          cfg["data"]["background"], seed=0)
+    assert torch.equal(again.inputs, cache.inputs)  # the seed fixes the cache
+    # batches come from the cache, with the maps flipped together with the inputs
+    plain = _physics_cfg(data, cache=2, flips=False)
+    for (z0, d0, _, _), (z1, d1, _, _) in zip(batches(ds, plain, 1, train=True, cache=cache),
+                                              batches(ds, cfg, 1, train=True, cache=cache),
+                                              strict=True):
+        assert z0.dtype == torch.float32 and z0.shape[1] == 8 + 1 + GEOM.n_bins
+        flipped = [op for op in (lambda x: x, lambda x: x.flip(-1), lambda x: x.flip(-2),
+                                 lambda x: x.flip((-2, -1))) if torch.equal(op(z0), z1)]
+        assert len(flipped) >= 1 and torch.equal(flipped[0](d0), d1)
+
+
+def test_training_from_the_cache_learns_resumes_exactly_and_refuses_other_models(data,
+                                                                                tmp_path):
+    from train.config import TrainConfigError, load
+    from train.loop import train
+
+    cfg = _physics_cfg(data, cache=2)
+    cfg["optim"]["epochs"] = 3
+    best = train(cfg, tmp_path / "full", progress=False)
+    rows = [r.split(",") for r in
+            (tmp_path / "full" / "metrics.csv").read_text().strip().splitlines()[1:]]
+    assert float(rows[-1][1]) < float(rows[0][1])  # the training loss falls
+    assert np.isfinite(best["val_depth_rmse_m"])
+    short = {**cfg, "optim": {**cfg["optim"], "time_budget_min": 1e-9}}
+    train(short, tmp_path / "cut", progress=False)
+    train(cfg, tmp_path / "cut", resume=True, progress=False)
+    a = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    with pytest.raises(TrainConfigError, match="'data.cache'"):
+        train(_cfg(data) | {"data": {**_cfg(data)["data"], "cache": 2}}, tmp_path / "unet",
+              progress=False)
+    with pytest.raises(TrainConfigError, match="'data.cache'"):
+        load(None, [f"data.train={data[0]}", f"data.val={data[1]}", "data.cache=-1"])

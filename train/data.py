@@ -40,20 +40,22 @@ class DatasetArrays:
     ``path``: a file or a list of files (their samples concatenated in order, for example a
     split rendered in parts with different ``--seed``). Files whose scan grid, bins, bin width,
     time origin or capture kind differ from the first file's are refused, naming the file and
-    the field.
+    the field. ``noisy=False`` leaves the stored counts unread where the clean transients
+    are there (``noisy = None``: training that redraws the photon budget never reads them).
     """
 
-    def __init__(self, path, jitter_fwhm: float = JITTER_FWHM_M):
+    def __init__(self, path, jitter_fwhm: float = JITTER_FWHM_M, noisy: bool = True):
         paths = [path] if isinstance(path, (str, Path)) else list(path)
         if not paths:
             raise ValueError("dataset: expected at least one file")
-        parts = [_load_file(p) for p in paths]
+        parts = [_load_file(p, noisy) for p in paths]
         first = parts[0]
         for q in parts[1:]:
             _check_same_geometry(first, q)
         self.geometry_capture = first["capture"]
         self.metadata = first["metadata"]
-        self.noisy = _cat([q["noisy"] for q in parts])
+        self.noisy = (None if any(q["noisy"] is None for q in parts)
+                      else _cat([q["noisy"] for q in parts]))
         have = [q["clean"] is not None for q in parts]
         if any(have) and not all(have):
             missing = next(q["path"] for q in parts if q["clean"] is None)
@@ -72,10 +74,10 @@ class DatasetArrays:
         self.path = ",".join(str(p) for p in paths)
 
     def __len__(self) -> int:
-        return self.noisy.shape[0]
+        return self.depth.shape[0]
 
 
-def _load_file(path) -> dict:
+def _load_file(path, noisy: bool = True) -> dict:
     import h5py
 
     from nlosnet.io.nlosnet_h5 import DatasetFile
@@ -85,7 +87,8 @@ def _load_file(path) -> dict:
     with h5py.File(path, "r") as h5:
         clean = h5["transient_clean"][()] if "transient_clean" in h5 else None
         return {"path": str(path), "capture": cap, "metadata": meta,
-                "noisy": torch.from_numpy(h5["transient"][()].astype(np.float32)),
+                "noisy": (torch.from_numpy(h5["transient"][()].astype(np.float32))
+                          if noisy or clean is None else None),
                 "clean": None if clean is None else torch.from_numpy(clean.astype(np.float32)),
                 "depth": torch.from_numpy(h5["depth"][()].astype(np.float32)),
                 "albedo": torch.from_numpy(h5["albedo"][()].astype(np.float32)),
@@ -220,6 +223,9 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
             tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
                                 cfg["data"]["background"], gen, item_gens, threads)
         else:
+            if data.noisy is None:
+                raise ValueError(f"{data.path}: the stored counts were not loaded "
+                                 "(DatasetArrays(noisy=False))")
             tau = data.noisy[idx]
         d, a, m = data.depth[idx], data.albedo[idx], data.mask[idx]
         if train and cfg["data"]["flips"]:

@@ -232,7 +232,9 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
         torch.set_num_threads(int(cfg["threads"]))
     seed = int(cfg["seed"])
     torch.manual_seed(seed)
-    tr_data, va_data = DatasetArrays(cfg["data"]["train"]), DatasetArrays(cfg["data"]["val"])
+    resampled = cfg["data"]["photons"] is not None
+    tr_data = DatasetArrays(cfg["data"]["train"], noisy=not resampled)
+    va_data = DatasetArrays(cfg["data"]["val"])
     geom = geometry_of(tr_data)
     model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["optim"]["lr"]),
@@ -257,6 +259,7 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
         state["elapsed"] += cache.seconds  # the budget covers the cache
         log.info("realisation cache: %d x %d scenes in %.1f s", cache.k, len(tr_data),
                  cache.seconds)
+        tr_data.clean = None  # the cache replaces it: free the memory
     net = model if cache is None else _Prepared(model)
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(net)
