@@ -147,6 +147,8 @@ def test_depth_norms_and_a_soft_argmax_head():
         pytest.approx(0.2, abs=1e-6)
     assert losses(pred, depth, depth, mask, {**w, "depth_norm": "rmse"}).item() == \
         pytest.approx((0.16 / 2) ** 0.5, abs=1e-6)
+    assert losses(pred, depth, depth, mask, {**w, "depth_norm": "mse"}).item() == \
+        pytest.approx(0.16 / 2, abs=1e-6)
     assert losses(pred, depth, depth, mask, {**w, "depth_norm": "huber"}).item() == \
         pytest.approx(0.05 * (0.4 - 0.025) / 2, abs=1e-6)
     with pytest.raises(ValueError, match="depth_norm"):

@@ -12,8 +12,9 @@ Keys::
             front end, :class:`train.data.PreparedCache`; physics with features: 0)
     optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min
     loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
-            depth_norm (l1 | rmse | huber: the masked depth penalty; rmse is the metric the
-            bars are stated in, l1 favours the MAE), huber_m (the Huber transition, m),
+            depth_norm (l1 | rmse | mse | huber: the masked depth penalty; rmse is the metric
+            the bars are stated in, mse its square (hard batches weigh more), l1 favours the
+            MAE), huber_m (the Huber transition, m),
             depth_ce (weight of a cross-entropy on the soft-argmax depth distribution;
             models with a slab head only)
     seed, threads
