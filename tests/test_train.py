@@ -502,6 +502,11 @@ def test_the_prepared_front_end_gives_the_same_maps_and_flips_with_the_scan(data
             torch.testing.assert_close(model.prepare(op(tau)), op(z), rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="features = 0"):
         build_model("physics", GEOM, **TINY["physics"]).prepare(tau)  # features 1
+    for options in ({}, {"falloff": True, "depth_bins": 6, "evidence": True}):
+        unet = build_model("unet", GEOM, **{**TINY["unet"], **options}).eval()
+        with torch.no_grad():
+            torch.testing.assert_close(unet.forward_prepared(unet.prepare(tau)), unet(tau),
+                                       rtol=0, atol=0)
 
 
 def test_the_realisation_cache_holds_the_front_end_of_seeded_photon_draws(data):
@@ -558,8 +563,9 @@ def test_training_from_the_cache_learns_resumes_exactly_and_refuses_other_models
     b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    unrolled = _cfg(data, family="unrolled")
     with pytest.raises(TrainConfigError, match="'data.cache'"):
-        train(_cfg(data) | {"data": {**_cfg(data)["data"], "cache": 2}}, tmp_path / "unet",
+        train(unrolled | {"data": {**unrolled["data"], "cache": 2}}, tmp_path / "unrolled",
               progress=False)
     with pytest.raises(TrainConfigError, match="'data.cache'"):
         load(None, [f"data.train={data[0]}", f"data.val={data[1]}", "data.cache=-1"])

@@ -9,7 +9,7 @@ Keys::
             background ([min, max], fraction of the budget), flips (random wall-axis flips),
             transpose (random x <-> y swaps of a square scan), cache (0, or K: draw K
             photon-budget realisations per scene once and cache the model's parameter-free
-            front end, :class:`train.data.PreparedCache`; physics with features: 0)
+            front end, :class:`train.data.PreparedCache`; unet, or physics with features: 0)
     optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min
     loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
             depth_norm (l1 | rmse | mse | huber: the masked depth penalty; rmse is the metric

@@ -149,7 +149,7 @@ def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool):
         return None
     if not getattr(model, "has_fixed_front", False):
         raise TrainConfigError("config key 'data.cache': needs a model with a parameter-free "
-                               "front end (family physics with features: 0)")
+                               "front end (family unet, or physics with features: 0)")
     if cfg["data"]["photons"] is None or data.clean is None:
         raise TrainConfigError("config key 'data.cache': needs data.photons and training "
                                "files with transient_clean (it caches photon-budget draws)")

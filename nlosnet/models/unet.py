@@ -241,12 +241,25 @@ class TransientUNet(nn.Module):
         m = overlap_matrix(t_edges, 2 * z_edges)  # (K, T): fraction of each bin in a slab
         return (m / m.sum(1, keepdim=True).clamp_min(1e-12)).float()
 
-    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+    has_fixed_front = True  # everything before the encoder is parameter-free
+
+    def prepare(self, tau: torch.Tensor) -> torch.Tensor:
+        """The parameter-free front end, ``(B, T, H, W) -> (B, T or 2 T, H, W)``: the
+        background-subtracted, normalised counts (and, with ``falloff``, those of the
+        fall-off weighted transient); training may cache it (``data.cache``)."""
         tau = subtract_background(tau, self.k_bg)
         x = normalise_counts(tau)
-        xin = torch.cat([x, normalise_counts(tau * self.t4)], 1) if self.falloff else x
+        return torch.cat([x, normalise_counts(tau * self.t4)], 1) if self.falloff else x
+
+    def forward_prepared(self, xin: torch.Tensor) -> torch.Tensor:
+        """The learned part on :meth:`prepare`'s output; ``forward(tau) ==
+        forward_prepared(prepare(tau))``."""
         raw = self.net(self.squeeze(xin))
         if self.evidence:
+            x = xin[:, :self.geometry.n_bins]
             profile = point_profiles(torch.einsum("kt,bthw->bkhw", self.ev, x))[0]
             raw = add_evidence(raw, profile, self.ev_log)
         return self.head(raw)
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        return self.forward_prepared(self.prepare(tau))
