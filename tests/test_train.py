@@ -569,3 +569,17 @@ def test_training_from_the_cache_learns_resumes_exactly_and_refuses_other_models
               progress=False)
     with pytest.raises(TrainConfigError, match="'data.cache'"):
         load(None, [f"data.train={data[0]}", f"data.val={data[1]}", "data.cache=-1"])
+
+
+@pytest.mark.parametrize("family", sorted(MODELS))
+def test_a_capture_without_counts_shows_no_object(family, data):
+    from train.data import DatasetArrays
+
+    torch.manual_seed(0)
+    model = build_model(family, GEOM, **TINY[family]).eval()
+    tau = DatasetArrays(data[0]).noisy[:3]
+    with torch.no_grad():
+        out = model(torch.cat([tau, torch.zeros_like(tau[:1])]))
+        ref = model(tau)
+    assert (out[3, 2] < -10).all()  # the zero capture: no pixel in the mask
+    torch.testing.assert_close(out[:3], ref, rtol=0, atol=0)  # the others unchanged

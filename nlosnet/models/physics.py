@@ -35,6 +35,7 @@ from nlosnet.models.unet import (
     UNet2D,
     add_evidence,
     evidence_gain,
+    no_object_without_counts,
     point_profiles,
 )
 
@@ -140,7 +141,7 @@ class LCTNet(nn.Module):
 
     def _learned(self, profile, bright, x, extra: list) -> torch.Tensor:
         raw = self.net(torch.cat([profile, bright, *extra, self.encode(x)], 1))
-        return self.head(add_evidence(raw, profile, self.ev_log))
+        return no_object_without_counts(self.head(add_evidence(raw, profile, self.ev_log)), x)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b, t, h, w = tau.shape
@@ -219,4 +220,5 @@ class UnrolledLCT(nn.Module):
             x = x + reg(x)
         profile, bright = point_profiles(x)
         raw = self.net(torch.cat([profile, bright, self.encode(x_log)], 1))
-        return self.head(add_evidence(raw, profile, self.ev_log))
+        return no_object_without_counts(self.head(add_evidence(raw, profile, self.ev_log)),
+                                        x_log)

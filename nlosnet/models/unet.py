@@ -129,6 +129,17 @@ def add_evidence(raw: torch.Tensor, profile: torch.Tensor, log_gain) -> torch.Te
     return torch.cat([raw[:, :k] + log_gain.exp().view(1, k, 1, 1) * profile, raw[:, k:]], 1)
 
 
+def no_object_without_counts(maps: torch.Tensor, x: torch.Tensor,
+                             logit: float = -30.0) -> torch.Tensor:
+    """``maps (B, 3, H, W)`` with the foreground logit set to ``logit`` for the items whose
+    normalised counts ``x (B, ...)`` (>= 0) hold no positive value: a capture without any
+    return above its background shows no object, whatever the network would make of an
+    input it never saw in training. Other items are returned unchanged."""
+    empty = (x.flatten(1).amax(1) <= 0).view(-1, 1, 1)
+    fg = torch.where(empty, torch.full_like(maps[:, 2], logit), maps[:, 2])
+    return torch.cat([maps[:, :2], fg.unsqueeze(1)], 1)
+
+
 def evidence_gain(k: int, gain: float) -> nn.Parameter:
     """``(k,)`` log gains for :func:`add_evidence`, all starting at ``log(gain)``."""
     if not gain > 0:
@@ -259,7 +270,7 @@ class TransientUNet(nn.Module):
             x = xin[:, :self.geometry.n_bins]
             profile = point_profiles(torch.einsum("kt,bthw->bkhw", self.ev, x))[0]
             raw = add_evidence(raw, profile, self.ev_log)
-        return self.head(raw)
+        return no_object_without_counts(self.head(raw), xin)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         return self.forward_prepared(self.prepare(tau))
