@@ -9,7 +9,8 @@
   square scan is also swapped x <-> y (the eight symmetries of the square grid).
 
 - Realisation cache (``data.cache: K``): for a model whose front end is parameter-free
-  (:meth:`nlosnet.models.LCTNet.prepare`: the LCT, profiles and log counts), ``K``
+  (:meth:`nlosnet.models.LCTNet.prepare`: the LCT, profiles and log counts;
+  ``TransientUNet.prepare``: the normalised counts), ``K``
   photon-budget realisations of every training scene are drawn once and passed through the
   front end once (:class:`PreparedCache`, float16); each epoch then draws one realisation
   per scene and flips/transposes the prepared inputs, which the symmetric scan makes the
@@ -153,7 +154,8 @@ class PreparedCache:
     ``inputs``: ``(K, N, C, H, W)`` float16, ``prepare(spad_resample(...))`` for each
     realisation ``r`` and scene (budgets and backgrounds drawn as in training, from
     ``(seed, r, chunk)``, so the cache depends on the seed only). Needs the clean transients.
-    ``seconds``: the time it took to build (a training run counts it in its budget).
+    ``seconds``: the time it took to build (a training run counts it in its budget). Under
+    DDP every process builds the whole cache (memory times the number of processes).
     """
 
     CHUNK = 32
