@@ -1,7 +1,9 @@
 # The shipped U-Net (nlosnet/zoo/unet_confocal32): confocal 32x32 scans of a 1 m wall,
-# 256 bins of 1 cm, objects in z = [0.3, 1.2] m. Same data, augmentation and 29-minute
-# budget as the shipped physics model (train/configs/physics_confocal32.yaml): the default
-# train split plus 2000 scenes rendered with --seed 1; 22 epochs take 23 min on 2 cores.
+# 256 bins of 1 cm, objects in z = [0.3, 1.2] m. Same augmentation and 29-minute budget as
+# the shipped physics model (train/configs/physics_confocal32.yaml), on the first 3000 of its
+# 6000 training scenes (the default train split plus 2000 scenes rendered with --seed 1; not
+# yet rerun on all 6000, which data.cache=2 would fit in the budget); 22 epochs take 23 min
+# on 2 cores.
 model:
   family: unet
   options: {encoder: spatial, depth_bins: 64, evidence: true}

@@ -1,6 +1,7 @@
 # The unrolled model (3 data-consistency steps with the LCT model and its adjoint,
-# learned regularisers), same data, augmentation and 29-minute budget as the shipped
-# physics model (issue 5): 9 epochs of 3000 scenes take 25 min on 2 cores.
+# learned regularisers), same augmentation and 29-minute budget as the shipped physics
+# model (issue 5), on the first 3000 of its 6000 training scenes (the default train split
+# plus --seed 1; not yet rerun on all 6000): 9 epochs of 3000 scenes take 25 min on 2 cores.
 model:
   family: unrolled
   options: {iterations: 3, planes: 32, time_binning: 4}
