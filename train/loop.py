@@ -150,9 +150,9 @@ def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool):
     if not getattr(model, "has_fixed_front", False):
         raise TrainConfigError("config key 'data.cache': needs a model with a parameter-free "
                                "front end (family unet, or physics with features: 0)")
-    if cfg["data"]["photons"] is None or data.clean is None:
-        raise TrainConfigError("config key 'data.cache': needs data.photons and training "
-                               "files with transient_clean (it caches photon-budget draws)")
+    if cfg["data"]["photons"] is None:  # PreparedCache names a file without clean transients
+        raise TrainConfigError("config key 'data.cache': needs data.photons (it caches "
+                               "photon-budget draws)")
     threads = max(1, int(cfg.get("threads") or torch.get_num_threads()))
     return PreparedCache(data, model.prepare, k, cfg["data"]["photons"],
                          cfg["data"]["background"], int(cfg["seed"]), threads, progress)

@@ -127,10 +127,14 @@ class LCTNet(nn.Module):
         order along channels (``features = 0`` only)."""
         if not self.has_fixed_front:
             raise ValueError("prepare: needs features = 0 (learned features feed the LCT)")
+        return torch.cat(self._front(tau), 1)
+
+    def _front(self, tau: torch.Tensor):
+        """``(profile, bright, x)``: the LCT profiles and log brightness of the background-
+        subtracted, mean-scaled transient, and its log-compressed counts."""
         tau = subtract_background(tau, self.k_bg)
         x, lin = lct_inputs(tau, self.binning)
-        profile, bright = point_profiles(self.lct(lin))
-        return torch.cat([profile, bright, x], 1)
+        return (*point_profiles(self.lct(lin)), x)
 
     def forward_prepared(self, z: torch.Tensor) -> torch.Tensor:
         """The learned part on :meth:`prepare`'s output: ``(B, P + 1 + T, H, W) -> (B, 3, H,
@@ -145,9 +149,7 @@ class LCTNet(nn.Module):
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         b, t, h, w = tau.shape
-        tau = subtract_background(tau, self.k_bg)
-        x, lin = lct_inputs(tau, self.binning)
-        profile, bright = point_profiles(self.lct(lin))
+        profile, bright, x = self._front(tau)
         extra = []
         if self.embed is not None:
             f = self.embed(bin_mean(x, self.binning))  # (B, F, T', H, W)
