@@ -544,6 +544,58 @@ def test_the_realisation_cache_holds_the_front_end_of_seeded_photon_draws(data):
         assert len(flipped) >= 1 and torch.equal(flipped[0](d0), d1)
 
 
+_SHARDED_CACHE = """
+import sys
+import torch
+import torch.distributed as dist
+from nlosnet.models import ModelGeometry, build_model
+from train.data import DatasetArrays, PreparedCache
+
+dist.init_process_group("gloo")
+rank, world = dist.get_rank(), dist.get_world_size()
+geom = ModelGeometry(**{geom!r})
+model = build_model("physics", geom, **{options!r}).eval()
+cache = PreparedCache(DatasetArrays({train!r}), model.prepare, 3, {photons!r}, {background!r},
+                      seed=0, rank=rank, world=world)
+torch.save(cache.inputs, sys.argv[1] + f"/rank{{rank}}.pt")
+dist.destroy_process_group()
+"""
+
+
+def test_under_ddp_each_process_builds_a_share_of_the_cache_and_all_get_all_of_it(data,
+                                                                                   tmp_path):
+    """torchrun --nproc_per_node 2: the ranks build alternate chunks and exchange them; both
+    end with the cache a single process builds, bit for bit."""
+    from train.data import DatasetArrays, PreparedCache
+
+    torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
+    if not os.path.exists(torchrun):
+        pytest.skip("torchrun not installed")
+    cfg = _physics_cfg(data, cache=3)
+    script = tmp_path / "sharded_cache.py"
+    script.write_text(_SHARDED_CACHE.format(
+        geom=GEOM.to_dict(), options=FIXED, train=str(data[0]),
+        photons=cfg["data"]["photons"], background=cfg["data"]["background"]))
+    proc = subprocess.run([torchrun, "--nproc_per_node", "2", "--master_port", "29518",
+                           str(script), str(tmp_path)], cwd=REPO, capture_output=True,
+                          text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    model = build_model("physics", GEOM, **FIXED).eval()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as each rank: the front end's rounding depends on the threads
+    try:
+        single = PreparedCache(DatasetArrays(data[0]), model.prepare, 3,
+                               cfg["data"]["photons"], cfg["data"]["background"], seed=0)
+    finally:
+        torch.set_num_threads(threads)
+    for rank in (0, 1):
+        got = torch.load(tmp_path / f"rank{rank}.pt", weights_only=True)
+        assert torch.equal(got, single.inputs), rank
+    with pytest.raises(ValueError, match="rank"):
+        PreparedCache(DatasetArrays(data[0]), model.prepare, 1, cfg["data"]["photons"],
+                      cfg["data"]["background"], rank=2, world=2)
+
+
 def test_training_from_the_cache_learns_resumes_exactly_and_refuses_other_models(data,
                                                                                 tmp_path):
     from train.config import TrainConfigError, load

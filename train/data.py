@@ -154,14 +154,21 @@ class PreparedCache:
     ``inputs``: ``(K, N, C, H, W)`` float16, ``prepare(spad_resample(...))`` for each
     realisation ``r`` and scene (budgets and backgrounds drawn as in training, from
     ``(seed, r, chunk)``, so the cache depends on the seed only). Needs the clean transients.
-    ``seconds``: the time it took to build (a training run counts it in its budget). Under
-    DDP every process builds the whole cache (memory times the number of processes).
+    ``seconds``: the time it took to build (a training run counts it in its budget).
+
+    Under DDP (``world > 1``, a ``torch.distributed`` process group initialised) each process
+    builds every ``world``-th chunk, ``rank`` first, and the chunks are then summed across the
+    processes (all-reduce over zeros elsewhere, exact), so every process ends with the whole
+    cache, bit for bit a single process's (at the same number of threads), in about
+    ``1 / world`` of the time (memory is still the whole cache per process).
     """
 
     CHUNK = 32
+    REDUCE_ELEMENTS = 1 << 26  # all-reduce slice (128 MB of float16): bounded extra memory
 
     def __init__(self, data: DatasetArrays, prepare, k: int, photons, background,
-                 seed: int = 0, threads: int = 1, progress: bool = False):
+                 seed: int = 0, threads: int = 1, progress: bool = False, rank: int = 0,
+                 world: int = 1):
         import time
 
         from tqdm import tqdm
@@ -172,25 +179,36 @@ class PreparedCache:
         if int(k) < 1:
             raise ValueError(f"data.cache: expected a number of realisations >= 1, got {k}")
         t0 = time.perf_counter()
+        if not 0 <= int(rank) < int(world):
+            raise ValueError(f"PreparedCache: expected 0 <= rank < world, got rank {rank}, "
+                             f"world {world}")
         n, c = len(data), self.CHUNK
-        self.inputs = None
-        bar = tqdm(total=int(k) * math.ceil(n / c), desc="realisation cache", file=sys.stderr,
+        n_chunks = math.ceil(n / c)
+        with torch.no_grad():  # the front end's output shape, from one scene
+            z1 = prepare(data.clean[:1])
+        self.inputs = torch.zeros((int(k), n, *z1.shape[1:]), dtype=torch.float16)
+        owned = [(r, j) for r in range(int(k)) for j in range(n_chunks)
+                 if (r * n_chunks + j) % int(world) == int(rank)]
+        bar = tqdm(total=len(owned), desc="realisation cache", file=sys.stderr,
                    disable=not progress, dynamic_ncols=True)
         with torch.no_grad():
-            for r in range(int(k)):
-                for j, i0 in enumerate(range(0, n, c)):
-                    idx = torch.arange(i0, min(n, i0 + c))
-                    gen = _generator(seed, 7, r, j)
-                    item_gens = [_generator(seed, 7, r, j, q) for q in range(len(idx))]
-                    tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
-                                        background, gen, item_gens, threads)
-                    z = prepare(tau)
-                    if self.inputs is None:
-                        self.inputs = torch.empty((int(k), n, *z.shape[1:]),
-                                                  dtype=torch.float16)
-                    self.inputs[r, idx] = z.to(torch.float16)
-                    bar.update(1)
+            for r, j in owned:
+                idx = torch.arange(j * c, min(n, (j + 1) * c))
+                gen = _generator(seed, 7, r, j)
+                item_gens = [_generator(seed, 7, r, j, q) for q in range(len(idx))]
+                tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
+                                    background, gen, item_gens, threads)
+                self.inputs[r, idx] = prepare(tau).to(torch.float16)
+                bar.update(1)
         bar.close()
+        if int(world) > 1:
+            import torch.distributed as dist
+
+            flat = self.inputs.view(-1)
+            for i0 in range(0, flat.numel(), self.REDUCE_ELEMENTS):
+                part = flat[i0:i0 + self.REDUCE_ELEMENTS].float()  # exact: one owner each
+                dist.all_reduce(part)
+                flat[i0:i0 + part.numel()] = part.to(torch.float16)
         self.k = int(k)
         self.seconds = time.perf_counter() - t0
 

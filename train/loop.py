@@ -140,7 +140,8 @@ class _Prepared(torch.nn.Module):
         return self.model.forward_prepared(z)
 
 
-def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool):
+def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool, rank: int = 0,
+                 world: int = 1):
     """The :class:`train.data.PreparedCache` that ``data.cache`` asks for, or None."""
     from train.config import TrainConfigError
 
@@ -155,7 +156,8 @@ def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool):
                                "photon-budget draws)")
     threads = max(1, int(cfg.get("threads") or torch.get_num_threads()))
     return PreparedCache(data, model.prepare, k, cfg["data"]["photons"],
-                         cfg["data"]["background"], int(cfg["seed"]), threads, progress)
+                         cfg["data"]["background"], int(cfg["seed"]), threads, progress,
+                         rank=rank, world=world)
 
 
 def map_metrics(pred: torch.Tensor, depth, albedo, mask) -> dict:
@@ -254,7 +256,7 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
     elif resume:
         log.info("%s: nothing to resume; starting afresh", out)
     head = _slab_head(model, cfg)
-    cache = _build_cache(model, tr_data, cfg, progress and rank == 0)
+    cache = _build_cache(model, tr_data, cfg, progress and rank == 0, rank, world)
     if cache is not None:
         state["elapsed"] += cache.seconds  # the budget covers the cache
         log.info("realisation cache: %d x %d scenes in %.1f s", cache.k, len(tr_data),
