@@ -14,7 +14,9 @@ threshold); models run on the same transients. Metrics on the ground-truth mask,
 samples: depth RMSE and MAE (mm); mask IoU; albedo PSNR (dB) after one least-squares scale
 per sample over the mask (classical albedo is relative; the same fit is applied to the
 models); time per capture (s). With models and classical methods, a second table gives each
-model's depth RMSE over the best classical method's at each level.
+model's depth RMSE over the best classical method's at each level, and a third splits the
+depth RMSE between the scenes with an object of a family held out of training (digits,
+meshes) and the others.
 """
 
 from __future__ import annotations
@@ -34,14 +36,16 @@ CLASSICAL = ("bp", "fbp", "pf", "rsd", "lct", "fk")
 
 
 class Acc:
-    def __init__(self):
+    def __init__(self, held=None):
         self.sq = self.ab = self.n = self.inter = self.union = 0.0
-        self.psnr, self.times = [], []
+        self.psnr, self.times, self.per_sample = [], [], []
+        self.held = held  # per sample: True where a held-out family is in the scene
 
     def add(self, depth, albedo, mask, gt_d, gt_a, gt_m, seconds):
         m = gt_m.astype(bool)
         e = (depth - gt_d)[m]
         self.sq += float((e ** 2).sum())
+        self.per_sample.append((float((e ** 2).sum()), int(m.sum())))
         self.ab += float(np.abs(e).sum())
         self.n += int(m.sum())
         self.inter += float((mask & m).sum())
@@ -58,7 +62,15 @@ class Acc:
                 "depth_mae_mm": 1000 * self.ab / n,
                 "mask_iou": self.inter / max(self.union, 1.0),
                 "albedo_psnr_db": float(np.mean(self.psnr)),
-                "time_s": float(np.median(self.times))}
+                "time_s": float(np.median(self.times)),
+                **({} if self.held is None else {
+                    "depth_rmse_held_mm": self._rmse(True),
+                    "depth_rmse_seen_mm": self._rmse(False)})}
+
+    def _rmse(self, held: bool):
+        sel = [q for q, h in zip(self.per_sample, self.held, strict=False) if h == held]
+        n = sum(q[1] for q in sel)
+        return 1000 * math.sqrt(sum(q[0] for q in sel) / n) if n else None
 
 
 def noisy(clean: np.ndarray, level: tuple, delta_t: float, rng) -> np.ndarray:
@@ -106,7 +118,7 @@ def main() -> int:
         rng = np.random.default_rng([args.seed, int(photons or 0), int(1000 * background)])
         taus = [noisy(clean[i], LEVELS[level], tmpl.delta_t, rng) for i in range(n)]
         for method in args.methods:
-            acc = Acc()
+            acc = Acc(held)
             for i in range(n):
                 cap = tmpl.replace(transient=taus[i])
                 r = reconstruct_capture(cap, method)
@@ -115,7 +127,7 @@ def main() -> int:
             print(f"  {level:12s} {method:14s} {results[(level, method)]}", file=sys.stderr,
                   flush=True)
         for name, model in models.items():
-            acc = Acc()
+            acc = Acc(held)
             with torch.no_grad():
                 for i in range(n):
                     x = torch.as_tensor(taus[i])[None]
@@ -153,6 +165,18 @@ def main() -> int:
                 print(f"| {level:12s} | {name:22s} | {best:14s} | {ratio:10.2f} | "
                       f"{r['mask_iou']:5.3f} ({iou:5.3f}) | {r['albedo_psnr_db']:5.1f} "
                       f"({psnr:5.1f})    |")
+    print()
+    print("## Depth RMSE (mm): scenes with a held-out family / the other scenes")
+    print()
+    print(f"| {'noise':12s} | {'method':22s} | {'held-out':>8s} | {'seen':>8s} |")
+    print("|" + "|".join("-" * (w + 2) for w in (12, 22, 8, 8)) + "|")
+
+    def mm(v):
+        return f"{v:8.1f}" if v is not None else f"{'-':>8s}"
+
+    for (level, method), r in results.items():
+        print(f"| {level:12s} | {method:22s} | {mm(r['depth_rmse_held_mm'])} | "
+              f"{mm(r['depth_rmse_seen_mm'])} |")
     if args.json:
         Path(args.json).write_text(json.dumps(
             [{"noise": k[0], "method": k[1], **v} for k, v in results.items()], indent=1))
