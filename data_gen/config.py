@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from data_gen.shapes import DIGITS, FAMILIES, LETTERS, PYVISTA_MESHES
+from data_gen.shapes import DEFAULT_FAMILIES, DIGITS, FAMILIES, LETTERS, PYVISTA_MESHES
 
 KINDS = ("confocal", "single_laser", "exhaustive")
 SPLITS = ("train", "val", "test")
@@ -34,7 +34,7 @@ DEFAULT_CAPTURE = {
 }
 DEFAULT_VOLUME = {"z_min": 0.3, "z_max": 1.2, "half_width": 0.5}
 DEFAULT_SCENES = {
-    "families": list(FAMILIES),
+    "families": list(DEFAULT_FAMILIES),  # polygon and blob are opt-in
     "held_out": ["digit", "mesh"],  # drawn only in the test split
     "objects": [1, 3],
     "size": [0.15, 0.5],
@@ -171,7 +171,7 @@ def load_config(cfg: dict | None = None, source=None) -> dict:
 
 
 # ---------------------------------------------------------------------------- scene specs
-SHAPE_KEYS = {"shape", "size", "position", "rotation", "albedo", "char", "name"}
+SHAPE_KEYS = {"shape", "size", "position", "rotation", "albedo", "char", "name", "seed"}
 
 
 def object_mesh(obj: dict):
@@ -196,6 +196,10 @@ def object_mesh(obj: dict):
         v, f = S.cylinder(float(size) / 4, float(size))
     elif shape == "mesh":
         v, f = S.pyvista_mesh(obj["name"], float(size))
+    elif shape == "polygon":
+        v, f = S.polygon(float(size), int(obj["seed"]))
+    elif shape == "blob":
+        v, f = S.blob(float(size), int(obj["seed"]))
     else:
         raise ConfigError(f"unknown shape {shape!r}; expected one of {FAMILIES}",
                           field="objects.shape")
@@ -240,6 +244,11 @@ def check_scene(spec: dict, source=None) -> dict:
             if o["shape"] == "mesh" and o.get("name") not in PYVISTA_MESHES:
                 raise ConfigError(f"expected one of {PYVISTA_MESHES}, got {o.get('name')!r}",
                                   field=p + "name")
+            if o["shape"] in ("polygon", "blob"):
+                sd = o.get("seed")
+                if isinstance(sd, bool) or not isinstance(sd, (int, np.integer)) or sd < 0:
+                    raise ConfigError(f"expected a non-negative integer shape seed, got {sd!r}",
+                                      field=p + "seed")
             _num(o, "albedo", p, 0, 1)
             sz = o.get("size")
             sizes = [sz] if np.isscalar(sz) else sz
@@ -286,7 +295,7 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
         fam0 = fam0 or fam
         size = float(rng.uniform(*_range(s, "size", "scenes.")))
         tilt = math.radians(s["tilt_deg"])
-        if fam in ("rect", "letter", "digit"):
+        if fam in ("rect", "letter", "digit", "polygon"):
             rot = [float(rng.uniform(-tilt, tilt)), float(rng.uniform(-tilt, tilt)),
                    float(rng.uniform(-0.3, 0.3))]
         elif fam == "plane":
@@ -305,6 +314,8 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
             o["char"] = str(rng.choice(DIGITS))
         elif fam == "mesh":
             o["name"] = str(rng.choice(PYVISTA_MESHES))
+        elif fam in ("polygon", "blob"):
+            o["seed"] = int(rng.integers(2 ** 31))
         v, _ = object_mesh(o)
         lo, hi = v.min(0), v.max(0)
         ext = hi - lo

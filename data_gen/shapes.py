@@ -9,7 +9,12 @@ nothing (conventions.md). Closed solids have outward normals.
 Families: ``rect`` (planar rectangle), ``letter`` (A-Z) and ``digit`` (0-9) from real font
 glyphs (matplotlib's TextPath, triangulated), ``cube``, ``sphere``, ``cylinder``, ``plane``
 (a large tilted rectangle) and ``mesh`` (the surface meshes that ship with pyvista:
-airplane, ant, nut).
+airplane, ant, nut) make the default configuration. Two generic families are opt-in (a
+dataset config lists them in ``scenes.families``), for training sets meant to cover shapes
+no named family has: ``polygon`` (a random star-shaped planar polygon, concave in general)
+and ``blob`` (a random star-shaped closed solid: a sphere whose radius carries a few random
+bumps and dents, stretched along random axes). Both are drawn from the object's own
+integer ``seed``, so a scene spec fixes them.
 """
 
 from __future__ import annotations
@@ -22,7 +27,9 @@ import numpy as np
 LETTERS = tuple(string.ascii_uppercase)
 DIGITS = tuple(string.digits)
 PYVISTA_MESHES = ("airplane", "ant", "nut")
-FAMILIES = ("rect", "letter", "digit", "cube", "sphere", "cylinder", "plane", "mesh")
+DEFAULT_FAMILIES = ("rect", "letter", "digit", "cube", "sphere", "cylinder", "plane", "mesh")
+GENERIC_FAMILIES = ("polygon", "blob")
+FAMILIES = DEFAULT_FAMILIES + GENERIC_FAMILIES
 
 
 def _facing_minus_z(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -164,6 +171,53 @@ def cylinder(radius: float = 0.5, height: float = 1.0, n: int = 24
         j2 = (j + 1) % n
         f += [[j, j2, n + j2], [j, n + j2, n + j], [2 * n, j2, j], [2 * n + 1, n + j, n + j2]]
     return v, _outward(v, np.array(f, dtype=np.int64))
+
+
+def polygon(size: float = 1.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A random star-shaped polygon in z = 0 facing -z, its longest side ``size``.
+
+    5-12 vertices at sorted random angles (no gap over 120 degrees) and random radii in
+    [0.3, 1] of the largest, so most are concave; fan-triangulated from the centre, which
+    sees every edge.
+    """
+    rng = np.random.default_rng(int(seed))
+    n = int(rng.integers(5, 13))
+    while True:
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        if np.max(np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))) < 2 * np.pi / 3:
+            break
+    r = rng.uniform(0.3, 1.0, n)
+    r[int(rng.integers(n))] = 1.0
+    ring = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros(n)], 1)
+    v = np.concatenate([[[0.0, 0.0, 0.0]], ring])
+    f = np.array([[0, 1 + j, 1 + (j + 1) % n] for j in range(n)], dtype=np.int64)
+    lo, hi = v.min(0), v.max(0)
+    v = (v - (lo + hi) / 2) / float((hi - lo)[:2].max())
+    return v * size, _facing_minus_z(v, f)
+
+
+def blob(size: float = 1.0, seed: int = 0, n: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """A random star-shaped closed solid, outward normals, its largest extent ``size``.
+
+    A UV sphere (``n`` segments) whose radius along each direction ``d`` is
+    ``1 + sum_k a_k exp(kappa_k (d . c_k - 1))`` over 2-6 random centres ``c_k`` (amplitudes
+    in [-0.5, 1.5], widths ``kappa`` in [3, 25]: bumps and dents), then stretched by random
+    factors in [0.35, 1] along three random orthogonal axes. A radial map with a positive
+    radius and a positive stretch keep the sphere's outward faces outward.
+    """
+    rng = np.random.default_rng(int(seed))
+    d, f = uv_sphere(1.0, n)
+    k = int(rng.integers(2, 7))
+    c = rng.normal(size=(k, 3))
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    a = rng.uniform(-0.5, 1.5, k)
+    kappa = rng.uniform(3.0, 25.0, k)
+    r = 1.0 + (a * np.exp(kappa * (d @ c.T - 1.0))).sum(1)
+    v = d * np.maximum(r, 0.2)[:, None]
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    v = ((v @ q) * rng.uniform(0.35, 1.0, 3)) @ q.T
+    v = v - (v.min(0) + v.max(0)) / 2
+    return v / float((v.max(0) - v.min(0)).max()) * size, f
 
 
 @lru_cache(maxsize=8)

@@ -57,7 +57,8 @@ def test_every_letter_and_digit_is_a_real_glyph_facing_the_wall():
 
 
 @pytest.mark.parametrize("build", [lambda: S.box(0.2, 0.3, 0.4), lambda: S.uv_sphere(0.1),
-                                   lambda: S.cylinder(0.1, 0.3)])
+                                   lambda: S.cylinder(0.1, 0.3),
+                                   *[lambda s=s: S.blob(0.3, s) for s in range(6)]])
 def test_solids_are_closed_with_outward_normals(build):
     v, f = build()
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
@@ -66,6 +67,35 @@ def test_solids_are_closed_with_outward_normals(build):
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     assert (counts == 2).all()  # watertight
+
+
+def test_generic_families_are_seeded_random_shapes_of_the_given_size():
+    for seed in range(20):
+        v, f = S.polygon(0.4, seed)
+        n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        assert (n[:, 2] < 0).all() and np.abs(v[:, 2]).max() == 0  # planar, facing the wall
+        assert abs((v.max(0) - v.min(0))[:2].max() - 0.4) < 1e-9
+        area = 0.5 * np.linalg.norm(n, axis=1).sum()
+        assert 0.1 * 0.16 < area < 0.8 * 0.16  # a polygon, not its bounding box
+        v, f = S.blob(0.4, seed)
+        assert abs((v.max(0) - v.min(0)).max() - 0.4) < 1e-9
+    for build in (S.polygon, S.blob):
+        a, b, c = build(0.4, 7), build(0.4, 7), build(0.4, 8)
+        assert np.array_equal(a[0], b[0]) and not np.array_equal(a[0], c[0])
+    # the default configuration does not draw them; a config that lists them does
+    cfg = load_config(None)
+    assert not {"polygon", "blob"} & set(cfg["scenes"]["families"])
+    cfg = load_config({"scenes": {"families": ["rect", "polygon", "blob", "digit"],
+                                  "held_out": ["digit"]}})
+    rng = np.random.default_rng(0)
+    drawn = [o for _ in range(40) for o in random_scene(cfg, rng, "train")["objects"]]
+    assert {"polygon", "blob"} <= {o["shape"] for o in drawn}
+    for o in drawn:
+        if o["shape"] in ("polygon", "blob"):
+            check_scene({"objects": [o]})  # inside the volume, seed valid
+    bad = {"shape": "blob", "size": 0.2, "position": [0, 0, 0.6], "albedo": 0.5, "seed": -1}
+    with pytest.raises(ConfigError, match=r"objects\[0\].seed.*non-negative integer"):
+        check_scene({"objects": [bad]})
 
 
 def test_pyvista_meshes_ship_with_the_package():
@@ -230,6 +260,27 @@ def test_ground_truth_agrees_with_the_transient():
     inner = res["mask"].copy()
     inner[[0, -1], :] = inner[:, [0, -1]] = False
     assert (np.abs(first[inner] - int(2 * 0.6 / dt)) <= 1).all()
+
+
+@sim
+def test_generic_families_render_where_their_ground_truth_says():
+    from data_gen.render import render
+
+    spec = check_scene({"capture": SMALL["capture"], "objects": [
+        {"shape": "blob", "size": 0.35, "position": [-0.2, 0.0, 0.6], "albedo": 0.8,
+         "rotation": [20.0, 40.0, 0.0], "seed": 3},
+        {"shape": "polygon", "size": 0.35, "position": [0.25, 0.1, 0.9], "albedo": 0.6,
+         "seed": 4}]})
+    res = render(spec, seed=0)
+    m, dt = res["mask"], SMALL["capture"]["delta_t"]
+    left, right = m[:, :8].sum(), m[:, 8:].sum()  # x grows with the column index
+    assert left > 5 and right > 5
+    assert res["depth"][m].min() > 0.6 - 0.2 and res["depth"][m].max() < 0.9 + 1e-5
+    x = res["transient"]
+    fg = m & (x.max(0) > 0)
+    assert fg.sum() > 10
+    first = np.argmax(x > 0, axis=0)
+    assert (first[fg] * dt <= 2 * res["depth"][fg] + 2 * dt).all()
 
 
 # --------------------------------------------------------------------------- datasets
