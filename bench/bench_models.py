@@ -110,7 +110,8 @@ def main() -> int:
         clean = h5["transient_clean"][:n]
         gt_d, gt_m, gt_a = h5["depth"][:n], h5["mask"][:n], h5["albedo"][:n]
         specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
-        held_fams = set(json.loads(h5.attrs["metadata"]).get("held_out_families", []))
+        meta = json.loads(h5.attrs["metadata"])  # the families the dataset config holds out
+        held_fams = set(meta.get("config", {}).get("scenes", {}).get("held_out", []))
     held = [any(o["shape"] in held_fams for o in s["objects"]) for s in specs]
     models = {Path(p).parent.name + "/" + Path(p).name: load_checkpoint(p) for p in args.model}
     results = {}
