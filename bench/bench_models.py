@@ -105,13 +105,13 @@ def main() -> int:
     torch.set_num_threads(2)
     with DatasetFile(args.test) as ds:
         tmpl = ds.capture(0)
+        cfg_scenes = ds.metadata.get("config", {}).get("scenes", {})
+    held_fams = set(cfg_scenes.get("held_out", []))  # the families its config holds out
     with h5py.File(args.test, "r") as h5:
         n = min(args.n, h5["transient"].shape[0])
         clean = h5["transient_clean"][:n]
         gt_d, gt_m, gt_a = h5["depth"][:n], h5["mask"][:n], h5["albedo"][:n]
         specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
-        meta = json.loads(h5.attrs["metadata"])  # the families the dataset config holds out
-        held_fams = set(meta.get("config", {}).get("scenes", {}).get("held_out", []))
     held = [any(o["shape"] in held_fams for o in s["objects"]) for s in specs]
     models = {Path(p).parent.name + "/" + Path(p).name: load_checkpoint(p) for p in args.model}
     results = {}

@@ -23,7 +23,14 @@ from typing import Any
 
 import numpy as np
 
-from data_gen.shapes import DEFAULT_FAMILIES, DIGITS, FAMILIES, LETTERS, PYVISTA_MESHES
+from data_gen.shapes import (
+    DEFAULT_FAMILIES,
+    DIGITS,
+    FAMILIES,
+    GENERIC_FAMILIES,
+    LETTERS,
+    PYVISTA_MESHES,
+)
 
 KINDS = ("confocal", "single_laser", "exhaustive")
 SPLITS = ("train", "val", "test")
@@ -244,7 +251,7 @@ def check_scene(spec: dict, source=None) -> dict:
             if o["shape"] == "mesh" and o.get("name") not in PYVISTA_MESHES:
                 raise ConfigError(f"expected one of {PYVISTA_MESHES}, got {o.get('name')!r}",
                                   field=p + "name")
-            if o["shape"] in ("polygon", "blob"):
+            if o["shape"] in GENERIC_FAMILIES:
                 sd = o.get("seed")
                 if isinstance(sd, bool) or not isinstance(sd, (int, np.integer)) or sd < 0:
                     raise ConfigError(f"expected a non-negative integer shape seed, got {sd!r}",
@@ -314,7 +321,7 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
             o["char"] = str(rng.choice(DIGITS))
         elif fam == "mesh":
             o["name"] = str(rng.choice(PYVISTA_MESHES))
-        elif fam in ("polygon", "blob"):
+        elif fam in GENERIC_FAMILIES:
             o["seed"] = int(rng.integers(2 ** 31))
         v, _ = object_mesh(o)
         lo, hi = v.min(0), v.max(0)
