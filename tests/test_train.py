@@ -544,6 +544,43 @@ def test_the_realisation_cache_holds_the_front_end_of_seeded_photon_draws(data):
         assert len(flipped) >= 1 and torch.equal(flipped[0](d0), d1)
 
 
+def test_the_cache_reads_the_clean_transients_a_chunk_at_a_time_with_the_same_result(
+        data, tmp_path):
+    """PreparedCache reads the clean transients from the files a chunk at a time (a cached
+    run never holds them all); the values, and so the cache, are those of the whole array
+    loaded at once; a file whose clean transients have the wrong shape is refused."""
+    from train.data import DatasetArrays, PreparedCache
+
+    model = build_model("physics", GEOM, **FIXED).eval()
+    cfg = _physics_cfg(data, cache=2)
+    args = (model.prepare, 2, cfg["data"]["photons"], cfg["data"]["background"])
+    lazy = DatasetArrays([data[0], data[1]])
+    streamed = PreparedCache(lazy, *args, seed=0)
+    assert lazy._clean is None  # never loaded whole
+    loaded = DatasetArrays([data[0], data[1]])
+    whole = loaded.clean  # read on first use
+    assert whole.shape == (len(loaded), GEOM.n_bins, 8, 8)
+    c, pp = lazy.clean_range(30, 37)  # across the two files' boundary
+    assert torch.equal(c, whole[30:37]) and torch.equal(pp, loaded.per_point[30:37])
+    assert torch.equal(PreparedCache(loaded, *args, seed=0).inputs, streamed.inputs)
+    loaded.clean = None  # released, and not read again
+    assert loaded.clean is None and loaded.per_point is None
+    with pytest.raises(ValueError, match="only None"):
+        loaded.clean = whole
+    import h5py
+
+    bad = tmp_path / "bad.h5"
+    import shutil
+
+    shutil.copy(data[0], bad)
+    with h5py.File(bad, "a") as h5:
+        t = h5["transient_clean"][()]
+        del h5["transient_clean"]
+        h5["transient_clean"] = t[:, :-1]
+    with pytest.raises(ValueError, match=r"bad\.h5: field 'transient_clean' has shape"):
+        DatasetArrays(bad)
+
+
 _SHARDED_CACHE = """
 import sys
 import torch

@@ -34,15 +34,22 @@ from baselines.filters import JITTER_FWHM_M, temporal_jitter
 
 
 class DatasetArrays:
-    """One dataset file, or several of one capture geometry, loaded into memory: noisy
-    transients, the clean ones blurred by the detector jitter (``clean``: ready for
-    :func:`spad_resample`) and ground truth.
+    """One dataset file, or several of one capture geometry: noisy transients, the clean ones
+    blurred by the detector jitter (``clean``: ready for :func:`spad_resample`) and ground
+    truth.
 
     ``path``: a file or a list of files (their samples concatenated in order, for example a
     split rendered in parts with different ``--seed``). Files whose scan grid, bins, bin width,
     time origin or capture kind differ from the first file's are refused, naming the file and
     the field. ``noisy=False`` leaves the stored counts unread where the clean transients
     are there (``noisy = None``: training that redraws the photon budget never reads them).
+
+    The ground truth (and the noisy counts, when read) are loaded at once. The clean
+    transients are read on first use of ``clean`` / ``per_point`` (all of them, into one
+    preallocated array), or a slice at a time from the files by :meth:`clean_range`, which
+    is how :class:`PreparedCache` reads them: a cached training run then never holds them
+    all (12000 scenes of 32 x 32 x 256 bins are 12.6 GB in float32). Both paths give the
+    same values (the jitter blur acts on each transient alone).
     """
 
     def __init__(self, path, jitter_fwhm: float = JITTER_FWHM_M, noisy: bool = True):
@@ -57,25 +64,88 @@ class DatasetArrays:
         self.metadata = first["metadata"]
         self.noisy = (None if any(q["noisy"] is None for q in parts)
                       else _cat([q["noisy"] for q in parts]))
-        have = [q["clean"] is not None for q in parts]
+        have = [q["clean_shape"] is not None for q in parts]
         if any(have) and not all(have):
-            missing = next(q["path"] for q in parts if q["clean"] is None)
+            missing = next(q["path"] for q in parts if q["clean_shape"] is None)
             raise ValueError(f"{missing}: field 'transient_clean' missing; the other files "
                              "have it (photon-budget resampling needs it in every file)")
-        self.clean = _cat([q["clean"] for q in parts]) if all(have) else None
+        self.has_clean = all(have)
         self.depth = _cat([q["depth"] for q in parts])
         self.albedo = _cat([q["albedo"] for q in parts])
         self.mask = _cat([q["mask"] for q in parts])
         self.delta_t = float(self.geometry_capture.delta_t)
-        if self.clean is not None:
-            for i in range(0, len(self.clean), 64):  # in place, in chunks: bounded memory
-                c = self.clean[i:i + 64]
-                c.copy_(temporal_jitter(c, self.delta_t, jitter_fwhm).clamp_min(0))
-            self.per_point = self.clean.flatten(2).sum(1).mean(1).clamp_min(1e-30)
+        self.jitter_fwhm = float(jitter_fwhm)
+        self._sources, start = [], 0  # (path, first sample, samples) per file
+        for q in parts:
+            self._sources.append((q["path"], start, len(q["depth"])))
+            start += len(q["depth"])
+        self._clean_shape = first["clean_shape"]
+        self._clean = self._per_point = None
+        self._released = False
         self.path = ",".join(str(p) for p in paths)
 
     def __len__(self) -> int:
         return self.depth.shape[0]
+
+    def _read_clean(self, i0: int, i1: int) -> torch.Tensor:
+        """Samples ``i0:i1`` of the clean transients, jitter-blurred, float32."""
+        import h5py
+
+        out = torch.empty((i1 - i0, *self._clean_shape), dtype=torch.float32)
+        for path, s0, n in self._sources:
+            a, b = max(i0, s0), min(i1, s0 + n)
+            if a >= b:
+                continue
+            with h5py.File(path, "r") as h5:
+                part = h5["transient_clean"][a - s0:b - s0]
+            out[a - i0:b - i0] = torch.from_numpy(np.asarray(part, dtype=np.float32))
+        for i in range(len(out)):  # one transient per call: the same rounding however read
+            out[i] = temporal_jitter(out[i:i + 1], self.delta_t, self.jitter_fwhm)[0]
+        return out.clamp_min_(0)
+
+    @staticmethod
+    def _per_point_of(clean: torch.Tensor) -> torch.Tensor:
+        return clean.flatten(2).sum(1).mean(1).clamp_min(1e-30)
+
+    def clean_range(self, i0: int, i1: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(clean[i0:i1], per_point[i0:i1])``: from memory when ``clean`` was loaded, else
+        read from the files (only these samples)."""
+        if not self.has_clean:
+            raise ValueError(f"{self.path}: field 'transient_clean' missing")
+        i0, i1 = max(0, int(i0)), min(len(self), int(i1))
+        if self._clean is not None:
+            return self._clean[i0:i1], self._per_point[i0:i1]
+        c = self._read_clean(i0, i1)
+        return c, self._per_point_of(c)
+
+    def _load_clean(self) -> None:
+        if self._clean is not None or self._released or not self.has_clean:
+            return
+        n = len(self)
+        clean = torch.empty((n, *self._clean_shape), dtype=torch.float32)
+        for i in range(0, n, 64):  # in chunks: bounded extra memory
+            clean[i:i + 64] = self._read_clean(i, min(n, i + 64))
+        self._clean, self._per_point = clean, self._per_point_of(clean)
+
+    @property
+    def clean(self) -> torch.Tensor | None:
+        """``(N, T, H, W)`` jitter-blurred clean transients (read on first use), or None
+        without them or after they were released (``data.clean = None``)."""
+        self._load_clean()
+        return self._clean
+
+    @clean.setter
+    def clean(self, value) -> None:
+        if value is not None:
+            raise ValueError("DatasetArrays.clean: only None (release the memory) may be set")
+        self._clean = self._per_point = None
+        self._released = True
+
+    @property
+    def per_point(self) -> torch.Tensor | None:
+        """``(N,)`` mean counts per scan point of ``clean``."""
+        self._load_clean()
+        return self._per_point
 
 
 def _load_file(path, noisy: bool = True) -> dict:
@@ -86,12 +156,20 @@ def _load_file(path, noisy: bool = True) -> dict:
     with DatasetFile(path) as ds:
         cap, meta = ds.capture(0), ds.metadata
     with h5py.File(path, "r") as h5:
-        clean = h5["transient_clean"][()] if "transient_clean" in h5 else None
+        has_clean = "transient_clean" in h5
+        depth = torch.from_numpy(h5["depth"][()].astype(np.float32))
+        clean_shape = None
+        if has_clean:
+            shape = tuple(h5["transient_clean"].shape)
+            want = (len(depth), int(cap.n_bins), *depth.shape[1:])
+            if shape != want:
+                raise ValueError(f"{path}: field 'transient_clean' has shape {shape}, "
+                                 f"expected {want} (samples, bins, scan rows, scan columns)")
+            clean_shape = shape[1:]
         return {"path": str(path), "capture": cap, "metadata": meta,
                 "noisy": (torch.from_numpy(h5["transient"][()].astype(np.float32))
-                          if noisy or clean is None else None),
-                "clean": None if clean is None else torch.from_numpy(clean.astype(np.float32)),
-                "depth": torch.from_numpy(h5["depth"][()].astype(np.float32)),
+                          if noisy or not has_clean else None),
+                "clean_shape": clean_shape, "depth": depth,
                 "albedo": torch.from_numpy(h5["albedo"][()].astype(np.float32)),
                 "mask": torch.from_numpy(h5["mask"][()].astype(bool))}
 
@@ -173,7 +251,7 @@ class PreparedCache:
 
         from tqdm import tqdm
 
-        if data.clean is None:
+        if not data.has_clean:
             raise ValueError(f"{data.path}: field 'transient_clean' missing; data.cache "
                              "needs the clean transients")
         if int(k) < 1:
@@ -185,21 +263,26 @@ class PreparedCache:
         n, c = len(data), self.CHUNK
         n_chunks = math.ceil(n / c)
         with torch.no_grad():  # the front end's output shape, from one scene
-            z1 = prepare(data.clean[:1])
+            z1 = prepare(data.clean_range(0, 1)[0])
         self.inputs = torch.zeros((int(k), n, *z1.shape[1:]), dtype=torch.float16)
-        owned = [(r, j) for r in range(int(k)) for j in range(n_chunks)
-                 if (r * n_chunks + j) % int(world) == int(rank)]
-        bar = tqdm(total=len(owned), desc="realisation cache", file=sys.stderr,
-                   disable=not progress, dynamic_ncols=True)
+        owned: dict[int, list[int]] = {}  # chunk -> the realisations this process builds
+        for r in range(int(k)):
+            for j in range(n_chunks):
+                if (r * n_chunks + j) % int(world) == int(rank):
+                    owned.setdefault(j, []).append(r)
+        bar = tqdm(total=sum(map(len, owned.values())), desc="realisation cache",
+                   file=sys.stderr, disable=not progress, dynamic_ncols=True)
         with torch.no_grad():
-            for r, j in owned:
-                idx = torch.arange(j * c, min(n, (j + 1) * c))
-                gen = _generator(seed, 7, r, j)
-                item_gens = [_generator(seed, 7, r, j, q) for q in range(len(idx))]
-                tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
-                                    background, gen, item_gens, threads)
-                self.inputs[r, idx] = prepare(tau).to(torch.float16)
-                bar.update(1)
+            for j in sorted(owned):  # each chunk's clean transients read once
+                i0, i1 = j * c, min(n, (j + 1) * c)
+                clean, per_point = data.clean_range(i0, i1)
+                for r in owned[j]:
+                    gen = _generator(seed, 7, r, j)
+                    item_gens = [_generator(seed, 7, r, j, q) for q in range(i1 - i0)]
+                    tau = spad_resample(clean, per_point, photons, background, gen,
+                                        item_gens, threads)
+                    self.inputs[r, i0:i1] = prepare(tau).to(torch.float16)
+                    bar.update(1)
         bar.close()
         if int(world) > 1:
             import torch.distributed as dist
