@@ -195,18 +195,13 @@ def _versions() -> dict:
         return {}
 
 
-def _assemble(out: Path, parts: Path, indices, cfg, info, shape) -> None:
+def _assemble(out: Path, parts: Path, indices, cfg, info, shape, block: int = 64) -> None:
+    """Write the parts of ``indices`` into ``out`` a block at a time (bounded memory: a split
+    of 6000 scenes is 12 GB of transients in float32)."""
     from data_gen.render import wall_points
     from nlosnet.capture import Capture
-    from nlosnet.io.nlosnet_h5 import write_dataset
+    from nlosnet.io.nlosnet_h5 import DatasetWriter
 
-    data = {k: [] for k in PART_KEYS}
-    for i in indices:
-        p = _read_part(parts / f"sample_{i:07d}.npz", shape)
-        if p is None:
-            raise RuntimeError(f"{parts}: sample {i} missing after rendering")
-        for k in PART_KEYS:
-            data[k].append(p[k])
     c, vol = cfg["capture"], cfg["volume"]
     hw = float(vol["half_width"])
     laser = None
@@ -218,52 +213,72 @@ def _assemble(out: Path, parts: Path, indices, cfg, info, shape) -> None:
         t_start=float(c["t_start"]), sensor_xyz=np.asarray(c["device"], float),
         laser_xyz=np.asarray(c["device"], float),
         volume_bounds=np.array([[-hw, -hw, vol["z_min"]], [hw, hw, vol["z_max"]]]))
-    specs = [json.loads(str(s)) for s in data["spec"]]
-    meta = {**info, "config": cfg, "renderer": _versions(),
-            "noise_model": "counts ~ Poisson(s (tau * jitter) + b), conventions.md",
-            "noise": [json.loads(str(s)) for s in data["noise"]],
-            "laser_falloff_divided_out": c["kind"] == "confocal",
-            "held_out_families": cfg["scenes"]["held_out"] if info["split"] != "test" else [],
-            "render_s_mean": float(np.mean([float(x) for x in data["render_s"]]))}
-    write_dataset(out, template, np.stack(data["transient"]), np.stack(data["depth"]),
-                  np.stack(data["mask"]), np.stack(data["albedo"]),
-                  seeds=[int(x) for x in data["render_seed"]], scene_specs=specs,
-                  extra={"transient_clean": np.stack(data["transient_clean"]),
-                         "index": np.asarray(indices, dtype=np.int64)},
-                  metadata=meta)
+    indices = list(indices)
+    small = {k: [] for k in ("spec", "noise", "render_s", "render_seed")}
+    with DatasetWriter(out, template, len(indices)) as w:
+        for b0 in range(0, len(indices), block):
+            data = {k: [] for k in PART_KEYS}
+            for i in indices[b0:b0 + block]:
+                p = _read_part(parts / f"sample_{i:07d}.npz", shape)
+                if p is None:
+                    raise RuntimeError(f"{parts}: sample {i} missing after rendering")
+                for k in PART_KEYS:
+                    data[k].append(p[k])
+            for k in small:
+                small[k] += data[k]
+            w.append(np.stack(data["transient"]), np.stack(data["depth"]),
+                     np.stack(data["mask"]), np.stack(data["albedo"]),
+                     transient_clean=np.stack(data["transient_clean"]),
+                     index=np.asarray(indices[b0:b0 + block], dtype=np.int64))
+        meta = {**info, "config": cfg, "renderer": _versions(),
+                "noise_model": "counts ~ Poisson(s (tau * jitter) + b), conventions.md",
+                "noise": [json.loads(str(s)) for s in small["noise"]],
+                "laser_falloff_divided_out": c["kind"] == "confocal",
+                "held_out_families": (cfg["scenes"]["held_out"] if info["split"] != "test"
+                                      else []),
+                "render_s_mean": float(np.mean([float(x) for x in small["render_s"]]))}
+        w.finish(seeds=[int(x) for x in small["render_seed"]],
+                 scene_specs=[json.loads(str(s)) for s in small["spec"]], metadata=meta)
     log.info("%s: %d samples written", out, len(indices))
 
 
-def merge(inputs, out) -> Path:
-    """Join shard files of one run into a dataset with every index exactly once."""
+def merge(inputs, out, block: int = 64) -> Path:
+    """Join shard files of one run into a dataset with every index exactly once.
+
+    The shards' small fields are read first and checked (one run, each index once, none
+    missing); the transients and maps are then copied a block of output samples at a time,
+    so memory is bounded by a block, not by the dataset.
+    """
     import h5py
 
-    from nlosnet.io.nlosnet_h5 import DatasetFile, write_dataset
+    from nlosnet.io.nlosnet_h5 import DatasetFile, DatasetWriter
 
     inputs = [Path(p) for p in inputs]
     if not inputs:
         raise ConfigError("no shard files given", field="inputs")
-    metas, arrays = [], {k: [] for k in ("transient", "depth", "mask", "albedo",
-                                         "transient_clean", "index", "seed")}
-    specs, template = [], None
+    big = ("transient", "depth", "mask", "albedo", "transient_clean")
+    metas, idx, seeds, specs, template = [], [], [], [], None
     for p in inputs:
         with DatasetFile(p) as ds:
             metas.append(ds.metadata)
             if template is None:
                 template = ds.capture(0)
         with h5py.File(p, "r") as h5:
-            for k in arrays:
+            for k in (*big, "index", "seed"):
                 if k not in h5:
                     raise ConfigError(f"{p}: missing dataset {k!r}: not a data-gen shard",
                                       field=k)
-                arrays[k].append(h5[k][()])
+            idx.append(h5["index"][()])
+            seeds.append(h5["seed"][()])
             specs += [json.loads(s) for s in h5["scene_spec"].asstr()[()]]
     rid = {m.get("run_id") for m in metas}
     if len(rid) != 1 or None in rid:
         raise ConfigError(f"shards come from different runs: {sorted(map(str, rid))}",
                           field="run_id")
     n = metas[0]["n"]
-    idx = np.concatenate(arrays["index"])
+    src = np.concatenate([np.stack([np.full(len(x), f), np.arange(len(x))], 1)
+                          for f, x in enumerate(idx)])  # (file, row) of each shard sample
+    idx = np.concatenate(idx)
     uniq, counts = np.unique(idx, return_counts=True)
     if (counts > 1).any():
         raise ConfigError(f"indices {uniq[counts > 1][:8].tolist()} appear in more than one "
@@ -273,13 +288,19 @@ def merge(inputs, out) -> Path:
         raise ConfigError(f"{len(missing)} of {n} samples missing (e.g. {missing[:8]}); "
                           f"render the remaining shards", field="index")
     order = np.argsort(idx)
-    cat = {k: np.concatenate(v)[order] for k, v in arrays.items()}
-    specs = [specs[i] for i in order]
     noise = sum((m["noise"] for m in metas), [])
     meta = {**metas[0], "shard": [0, 1], "merged_from": [str(p.name) for p in inputs],
             "noise": [noise[i] for i in order]}
-    write_dataset(out, template, cat["transient"], cat["depth"], cat["mask"], cat["albedo"],
-                  seeds=cat["seed"].tolist(), scene_specs=specs,
-                  extra={"transient_clean": cat["transient_clean"], "index": cat["index"]},
-                  metadata=meta)
+    import contextlib
+
+    with contextlib.ExitStack() as files, DatasetWriter(out, template, len(order)) as w:
+        h5s = [files.enter_context(h5py.File(p, "r")) for p in inputs]
+        for b0 in range(0, len(order), block):
+            rows = src[order[b0:b0 + block]]
+            blk = {k: np.stack([h5s[f][k][r] for f, r in rows]) for k in big}
+            w.append(blk["transient"], blk["depth"], blk["mask"], blk["albedo"],
+                     transient_clean=blk["transient_clean"],
+                     index=idx[order[b0:b0 + block]].astype(np.int64))
+        w.finish(seeds=np.concatenate(seeds)[order].tolist(),
+                 scene_specs=[specs[i] for i in order], metadata=meta)
     return Path(out)

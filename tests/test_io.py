@@ -103,6 +103,49 @@ def test_dataset_rejects_bad_ground_truth(tmp_path):
     assert not (tmp_path / "d.h5").exists()
 
 
+def test_dataset_writer_writes_blocks_into_the_same_file_and_leaves_nothing_on_error(tmp_path):
+    """DatasetWriter (bounded memory: a block at a time) gives the file write_dataset gives;
+    a bad block names the field, and a failed or unfinished write leaves no file behind."""
+    from nlosnet.io.nlosnet_h5 import DatasetWriter
+
+    cap = small_capture("confocal")
+    n, (h, w) = 5, cap.grid_shape
+    rng = np.random.default_rng(2)
+    tr = rng.random((n, *cap.transient.shape)).astype(np.float32)
+    depth = rng.random((n, h, w)).astype(np.float32)
+    mask = depth > 0.5
+    kw = {"seeds": list(range(n)), "scene_specs": [{"i": i} for i in range(n)],
+          "metadata": {"split": "train"}}
+    whole = write_dataset(tmp_path / "whole.h5", cap, tr, depth, mask, depth / 2,
+                          extra={"transient_clean": tr + 1}, **kw)
+    with DatasetWriter(tmp_path / "blocks.h5", cap, n) as wr:
+        for b0, b1 in ((0, 2), (2, 3), (3, 5)):
+            wr.append(tr[b0:b1], depth[b0:b1], mask[b0:b1], depth[b0:b1] / 2,
+                      transient_clean=tr[b0:b1] + 1)
+        blocks = wr.finish(**kw)
+    with h5py.File(whole) as a, h5py.File(blocks) as b:
+        assert sorted(a) == sorted(b)
+        for k in a:
+            np.testing.assert_array_equal(a[k][()], b[k][()], err_msg=k)
+        assert dict(a.attrs) == dict(b.attrs)
+    with pytest.raises(CaptureError, match="transient_clean"):  # extra field of a wrong size
+        with DatasetWriter(tmp_path / "bad.h5", cap, n) as wr:
+            wr.append(tr[:2], depth[:2], mask[:2], depth[:2], transient_clean=tr[:1])
+    bad = tr[:2].copy()
+    bad[0, 0, 0, 0] = np.nan
+    with pytest.raises(CaptureError, match="finite"):
+        with DatasetWriter(tmp_path / "bad.h5", cap, n) as wr:
+            wr.append(bad, depth[:2], mask[:2], depth[:2])
+    with pytest.raises(CaptureError, match="expected 5 samples, got 2"):
+        with DatasetWriter(tmp_path / "bad.h5", cap, n) as wr:
+            wr.append(tr[:2], depth[:2], mask[:2], depth[:2])
+            wr.finish(**kw)
+    with pytest.raises(RuntimeError, match="without finish"):
+        with DatasetWriter(tmp_path / "bad.h5", cap, n) as wr:
+            wr.append(tr, depth, mask, depth)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocks.h5", "whole.h5"]
+
+
 # ---------------------------------------------------------------- y-tal
 def _early_capture(kind):
     """Counts only in bins 3-59 of 160, so shifts by device legs (~1.8 m) keep them in range."""

@@ -230,50 +230,156 @@ def write_dataset(
     Returns
     -------
     pathlib.Path
-    """
-    import h5py
 
-    if template.kind == "exhaustive":
-        raise CaptureError("datasets hold confocal or single-laser captures", field="kind")
+    See Also
+    --------
+    DatasetWriter : the same file written a block of samples at a time (bounded memory).
+    """
     transients = np.asarray(transients)
-    n = transients.shape[0]
-    T, (Hh, Ww) = template.n_bins, template.grid_shape
-    if transients.shape != (n, T, Hh, Ww):
-        raise CaptureError(f"expected (N, T, H, W) = (N, {T}, {Hh}, {Ww}), got "
-                           f"{transients.shape}", field="transient")
-    gts = {"depth": np.asarray(depth, np.float32), "mask": np.asarray(mask, bool),
-           "albedo": np.asarray(albedo, np.float32)}
-    for name, arr in gts.items():
-        if arr.shape != (n, Hh, Ww):
-            raise CaptureError(f"expected (N, H, W) = {(n, Hh, Ww)}, got {arr.shape}",
-                               field=name)
-        if arr.dtype != bool and not np.isfinite(arr).all():
-            raise CaptureError("contains NaN or Inf", field=name)
-    if not np.isfinite(transients).all() or (transients < 0).any():
-        raise CaptureError("transients must be finite and >= 0", field="transient")
-    if len(seeds) != n or len(scene_specs) != n:
-        raise CaptureError(f"expected {n} seeds and scene specs, got {len(seeds)} and "
-                           f"{len(scene_specs)}", field="seed")
-    path = Path(path)
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+    n = transients.shape[0] if transients.ndim else 0
+    with DatasetWriter(path, template, n) as w:
+        w.append(transients, depth, mask, albedo, **(extra or {}))
+        return w.finish(seeds=seeds, scene_specs=scene_specs, metadata=metadata)
+
+
+class DatasetWriter:
+    """Write a dataset file a block of samples at a time, atomically.
+
+    Memory is bounded by a block: a split of thousands of scenes is never held whole.
+    Each block is checked as :func:`write_dataset` checks its arrays; :meth:`finish` writes
+    the seeds, scene specs and metadata and renames the temporary file over ``path``. If the
+    ``with`` block raises, or ends without :meth:`finish`, the temporary file is removed and
+    ``path`` is left untouched.
+
+    Parameters
+    ----------
+    path : path-like
+        Target file.
+    template : Capture
+        The shared geometry (as for :func:`write_dataset`).
+    n : int
+        Number of samples the file will hold.
+
+    Examples
+    --------
+    >>> with DatasetWriter("train.h5", template, n) as w:       # doctest: +SKIP
+    ...     for blk in blocks:
+    ...         w.append(blk["transient"], blk["depth"], blk["mask"], blk["albedo"],
+    ...                  transient_clean=blk["clean"])
+    ...     w.finish(seeds=seeds, scene_specs=specs, metadata=meta)
+    """
+
+    def __init__(self, path, template: Capture, n: int):
+        import contextlib
+
+        import h5py
+
+        if template.kind == "exhaustive":
+            raise CaptureError("datasets hold confocal or single-laser captures", field="kind")
+        self.path, self.template, self.n = Path(path), template, int(n)
+        self.shape = (template.n_bins, *template.grid_shape)
+        self.written = 0
+        self._finished = False
+        self._stack = contextlib.ExitStack()
+        try:
+            tmp = self._stack.enter_context(atomic_path(self.path))
+            self._h5 = self._stack.enter_context(h5py.File(tmp, "w"))
+            t, (hh, ww) = self.shape[0], self.shape[1:]
+            self._h5.create_dataset("transient", shape=(self.n, t, hh, ww), dtype=np.float32,
+                                    chunks=(1, t, hh, ww), **_GZIP)
+            for name in GT_FIELDS:
+                self._h5.create_dataset(name, shape=(self.n, hh, ww),
+                                        dtype=bool if name == "mask" else np.float32,
+                                        chunks=(1, hh, ww), **_GZIP)
+        except BaseException:
+            import sys
+
+            self._stack.__exit__(*sys.exc_info())
+            raise
+        self._extra: list[str] | None = None  # names, fixed by the first block
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None and not self._finished:
+            err = RuntimeError(f"{self.path}: DatasetWriter closed without finish(); "
+                               "nothing written")
+            self._stack.__exit__(type(err), err, None)
+            raise err
+        return self._stack.__exit__(exc_type, exc, tb)
+
+    def append(self, transients, depth, mask, albedo, **extra) -> None:
+        """Add the next block: ``transients (B, T, H, W)``, ``depth``, ``mask``, ``albedo``
+        ``(B, H, W)`` and the extra per-sample arrays ``(B, ...)`` by name (the same names,
+        and the same trailing shapes, in every block)."""
+        transients = np.asarray(transients)
+        b = transients.shape[0] if transients.ndim else 0
+        t, (hh, ww) = self.shape[0], self.shape[1:]
+        if transients.shape != (b, t, hh, ww):
+            raise CaptureError(f"expected (N, T, H, W) = (N, {t}, {hh}, {ww}), got "
+                               f"{transients.shape}", field="transient")
+        gts = {"depth": np.asarray(depth, np.float32), "mask": np.asarray(mask, bool),
+               "albedo": np.asarray(albedo, np.float32)}
+        for name, arr in gts.items():
+            if arr.shape != (b, hh, ww):
+                raise CaptureError(f"expected (N, H, W) = {(b, hh, ww)}, got {arr.shape}",
+                                   field=name)
+            if arr.dtype != bool and not np.isfinite(arr).all():
+                raise CaptureError("contains NaN or Inf", field=name)
+        if not np.isfinite(transients).all() or (transients < 0).any():
+            raise CaptureError("transients must be finite and >= 0", field="transient")
+        if self.written + b > self.n:
+            raise CaptureError(f"expected {self.n} samples, got at least {self.written + b}",
+                               field="transient")
+        extra = {k: np.asarray(v) for k, v in extra.items()}
+        for name, arr in extra.items():
+            if arr.ndim == 0 or arr.shape[0] != b:
+                raise CaptureError(f"expected {b} samples, got "
+                                   f"{arr.shape[0] if arr.ndim else 0}", field=name)
+        if self._extra is None:
+            self._extra = list(extra)
+            for name, arr in extra.items():
+                self._h5.create_dataset(name, shape=(self.n, *arr.shape[1:]), dtype=arr.dtype,
+                                        chunks=(1, *arr.shape[1:]), **_GZIP)
+        elif sorted(extra) != sorted(self._extra):
+            raise CaptureError(f"expected the extra fields {sorted(self._extra)}, got "
+                               f"{sorted(extra)}", field="extra")
+        sl = slice(self.written, self.written + b)
+        self._h5["transient"][sl] = transients.astype(np.float32, copy=False)
+        for name, arr in gts.items():
+            self._h5[name][sl] = arr
+        for name, arr in extra.items():
+            ds = self._h5[name]
+            if arr.shape[1:] != ds.shape[1:]:
+                raise CaptureError(f"expected (N, ...) = (N, {', '.join(map(str, ds.shape[1:]))}"
+                                   f"), got {arr.shape}", field=name)
+            ds[sl] = arr
+        self.written += b
+
+    def finish(self, *, seeds: Sequence[int], scene_specs: Sequence[dict],
+               metadata: dict | None = None) -> Path:
+        """Write the seeds, scene specs, metadata and geometry; rename into place."""
+        import h5py
+
+        n = self.n
+        if self.written != n:
+            raise CaptureError(f"expected {n} samples, got {self.written}", field="transient")
+        if len(seeds) != n or len(scene_specs) != n:
+            raise CaptureError(f"expected {n} seeds and scene specs, got {len(seeds)} and "
+                               f"{len(scene_specs)}", field="seed")
+        h5 = self._h5
         h5.attrs["nlosnet_format"] = "dataset"
         h5.attrs["nlosnet_schema"] = SCHEMA
         h5.attrs["package_version"] = __version__
         h5.attrs["metadata"] = _json_attr(metadata or {})
-        h5.create_dataset("transient", data=transients.astype(np.float32, copy=False),
-                          chunks=(1, T, Hh, Ww), **_GZIP)
-        for name, arr in gts.items():
-            h5.create_dataset(name, data=arr, chunks=(1, Hh, Ww), **_GZIP)
-        for name, arr in (extra or {}).items():
-            arr = np.asarray(arr)
-            if arr.shape[0] != n:
-                raise CaptureError(f"expected {n} samples, got {arr.shape[0]}", field=name)
-            h5.create_dataset(name, data=arr, chunks=(1, *arr.shape[1:]), **_GZIP)
         h5["seed"] = np.asarray(seeds, dtype=np.int64)
         h5.create_dataset("scene_spec", data=[_json_attr(s) for s in scene_specs],
                           dtype=h5py.string_dtype())
-        _write_geometry(h5, template)
-    return path
+        _write_geometry(h5, self.template)
+        self._finished = True
+        self._stack.close()  # closes the file, then renames it over the target
+        return self.path
 
 
 class DatasetFile:
