@@ -22,6 +22,7 @@ from nlosnet.errors import CaptureError
 from nlosnet.io.h5util import open_h5, sniff
 from nlosnet.io.nlosnet_h5 import (
     DatasetFile,
+    DatasetWriter,
     read_nlosnet_capture,
     write_capture,
     write_dataset,
@@ -29,8 +30,8 @@ from nlosnet.io.nlosnet_h5 import (
 
 FORMATS = ("nlosnet", "nlosnet-dataset", "ytal", "zaragoza", "stanford")
 
-__all__ = ["FORMATS", "DatasetFile", "detect_format", "read_capture", "write_capture",
-           "write_dataset"]
+__all__ = ["FORMATS", "DatasetFile", "DatasetWriter", "detect_format", "read_capture",
+           "write_capture", "write_dataset"]
 
 
 _MARKERS = {
