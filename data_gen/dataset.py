@@ -14,6 +14,7 @@ the same run and that every index is there exactly once.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -291,8 +292,6 @@ def merge(inputs, out, block: int = 64) -> Path:
     noise = sum((m["noise"] for m in metas), [])
     meta = {**metas[0], "shard": [0, 1], "merged_from": [str(p.name) for p in inputs],
             "noise": [noise[i] for i in order]}
-    import contextlib
-
     with contextlib.ExitStack() as files, DatasetWriter(out, template, len(order)) as w:
         h5s = [files.enter_context(h5py.File(p, "r")) for p in inputs]
         for b0 in range(0, len(order), block):

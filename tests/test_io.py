@@ -65,14 +65,21 @@ def test_write_is_atomic(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["c.h5"], "no temporary file left behind"
 
 
-def test_dataset_roundtrip(tmp_path):
+def _random_split(n: int, seed: int):
+    """A confocal template and ``n`` random transients, depths and masks (depth 0 off the
+    mask)."""
     cap = small_capture("confocal")
-    n, (h, w) = 3, cap.grid_shape
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(seed)
     tr = rng.random((n, *cap.transient.shape)).astype(np.float32)
-    depth = rng.random((n, h, w)).astype(np.float32)
+    depth = rng.random((n, *cap.grid_shape)).astype(np.float32)
     mask = depth > 0.5
     depth[~mask] = 0
+    return cap, tr, depth, mask
+
+
+def test_dataset_roundtrip(tmp_path):
+    n = 3
+    cap, tr, depth, mask = _random_split(n, 1)
     p = write_dataset(tmp_path / "d.h5", cap, tr, depth, mask, depth * 0.5, seeds=[5, 6, 7],
                       scene_specs=[{"shape": "cube", "i": i} for i in range(n)],
                       extra={"transient_clean": tr * 2}, metadata={"split": "test", "seed": 0})
@@ -108,12 +115,8 @@ def test_dataset_writer_writes_blocks_into_the_same_file_and_leaves_nothing_on_e
     a bad block names the field, and a failed or unfinished write leaves no file behind."""
     from nlosnet.io.nlosnet_h5 import DatasetWriter
 
-    cap = small_capture("confocal")
-    n, (h, w) = 5, cap.grid_shape
-    rng = np.random.default_rng(2)
-    tr = rng.random((n, *cap.transient.shape)).astype(np.float32)
-    depth = rng.random((n, h, w)).astype(np.float32)
-    mask = depth > 0.5
+    n = 5
+    cap, tr, depth, mask = _random_split(n, 2)
     kw = {"seeds": list(range(n)), "scene_specs": [{"i": i} for i in range(n)],
           "metadata": {"split": "train"}}
     whole = write_dataset(tmp_path / "whole.h5", cap, tr, depth, mask, depth / 2,
@@ -131,6 +134,10 @@ def test_dataset_writer_writes_blocks_into_the_same_file_and_leaves_nothing_on_e
     with pytest.raises(CaptureError, match="transient_clean"):  # extra field of a wrong size
         with DatasetWriter(tmp_path / "bad.h5", cap, n) as wr:
             wr.append(tr[:2], depth[:2], mask[:2], depth[:2], transient_clean=tr[:1])
+    with pytest.raises(CaptureError, match=r"'transient_clean': expected \(N, \.\.\.\)"):
+        with DatasetWriter(tmp_path / "bad.h5", cap, n) as wr:  # later block, other shape
+            wr.append(tr[:2], depth[:2], mask[:2], depth[:2], transient_clean=tr[:2])
+            wr.append(tr[2:], depth[2:], mask[2:], depth[2:], transient_clean=tr[2:, :-1])
     bad = tr[:2].copy()
     bad[0, 0, 0, 0] = np.nan
     with pytest.raises(CaptureError, match="finite"):

@@ -337,6 +337,11 @@ class DatasetWriter:
             if arr.ndim == 0 or arr.shape[0] != b:
                 raise CaptureError(f"expected {b} samples, got "
                                    f"{arr.shape[0] if arr.ndim else 0}", field=name)
+            if name in (self._extra or ()):
+                tail = self._h5[name].shape[1:]
+                if arr.shape[1:] != tail:
+                    raise CaptureError(f"expected (N, ...) = (N, {', '.join(map(str, tail))}"
+                                       f"), got {arr.shape}", field=name)
         if self._extra is None:
             self._extra = list(extra)
             for name, arr in extra.items():
@@ -350,11 +355,7 @@ class DatasetWriter:
         for name, arr in gts.items():
             self._h5[name][sl] = arr
         for name, arr in extra.items():
-            ds = self._h5[name]
-            if arr.shape[1:] != ds.shape[1:]:
-                raise CaptureError(f"expected (N, ...) = (N, {', '.join(map(str, ds.shape[1:]))}"
-                                   f"), got {arr.shape}", field=name)
-            ds[sl] = arr
+            self._h5[name][sl] = arr
         self.written += b
 
     def finish(self, *, seeds: Sequence[int], scene_specs: Sequence[dict],
