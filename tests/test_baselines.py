@@ -224,19 +224,29 @@ def test_dft_matrices_are_the_fft_and_its_cropped_inverse(n, length, real):
 
 
 @pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
-def test_lct_matmul_form_equals_the_fft_form(dtype, tol):
+@pytest.mark.parametrize("grid", [(7, 70, 0.025, None), (6, 60, 0.03, 0.805)],
+                         ids=["odd lateral padding", "odd v padding"])
+def test_lct_matmul_form_equals_the_fft_form(dtype, tol, grid):
     """impl='matmul' (dense matrices only, what ONNX export uses) is the same operator:
-    forward, A and A_adjoint agree with the FFT form to rounding, and A / A_adjoint stay
-    exact adjoints; gradients flow."""
-    scan = make_scan("confocal", n=7, n_bins=70, dt=0.025)
-    a, b = LCT(scan, (0.2, 0.8)), LCT(scan, (0.2, 0.8), impl="matmul")
+    forward, A, A_adjoint and the bare spectrum products (what the iterative solvers call)
+    agree with the FFT form to rounding, with odd and with even padded lengths along v and
+    across the wall, and A / A_adjoint stay exact adjoints; gradients flow."""
+    n, n_bins, dt, oversample = grid
+    scan = make_scan("confocal", n=n, n_bins=n_bins, dt=dt)
+    a = LCT(scan, (0.2, 0.8), oversample=oversample)
+    b = LCT(scan, (0.2, 0.8), oversample=oversample, impl="matmul")
+    assert b.pad[0] % 2 == (oversample is not None) and b.pad[1] % 2 == (oversample is None)
     g = torch.Generator().manual_seed(1)
-    tau = torch.rand(2, 70, 7, 7, generator=g, dtype=dtype)
-    x = torch.rand(2, a.z.numel(), 7, 7, generator=g, dtype=dtype)
-    y = torch.rand(2, a.k1 - a.k0, 7, 7, generator=g, dtype=dtype)
-    for fa, fb, v in ((a, b, tau), (a.A, b.A, x), (a.A_adjoint, b.A_adjoint, y)):
-        ra, rb = fa(v), fb(v)
-        assert rb.dtype == dtype
+    tau = torch.rand(2, n_bins, n, n, generator=g, dtype=dtype)
+    x = torch.rand(2, a.z.numel(), n, n, generator=g, dtype=dtype)
+    y = torch.rand(2, a.k1 - a.k0, n, n, generator=g, dtype=dtype)
+    v = torch.rand(2, a.m, n, n, generator=g, dtype=dtype)
+    cases = [(a, b, tau), (a.A, b.A, x), (a.A_adjoint, b.A_adjoint, y)]
+    cases += [(lambda u, k=k: a._fft_apply(u, k), lambda u, k=k: b._fft_apply(u, k), v)
+              for k in ("kernel", "adjoint", "filter")]
+    for fa, fb, u in cases:
+        ra, rb = fa(u), fb(u)
+        assert rb.dtype == dtype and rb.shape == ra.shape
         assert float((ra - rb).abs().max() / ra.abs().max()) < tol
     assert _dot_test(b.A, b.A_adjoint, x.double(), y.double()) < 1e-12
     assert b.set_impl("fft") is b and b.impl == "fft"
