@@ -39,6 +39,7 @@ Every write goes to a temporary file that is renamed over the target when comple
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from collections.abc import Sequence
@@ -270,8 +271,6 @@ class DatasetWriter:
     """
 
     def __init__(self, path, template: Capture, n: int):
-        import contextlib
-
         import h5py
 
         if template.kind == "exhaustive":
@@ -280,10 +279,9 @@ class DatasetWriter:
         self.shape = (template.n_bins, *template.grid_shape)
         self.written = 0
         self._finished = False
-        self._stack = contextlib.ExitStack()
-        try:
-            tmp = self._stack.enter_context(atomic_path(self.path))
-            self._h5 = self._stack.enter_context(h5py.File(tmp, "w"))
+        with contextlib.ExitStack() as stack:  # on an error here the temporary file goes
+            tmp = stack.enter_context(atomic_path(self.path))
+            self._h5 = stack.enter_context(h5py.File(tmp, "w"))
             t, (hh, ww) = self.shape[0], self.shape[1:]
             self._h5.create_dataset("transient", shape=(self.n, t, hh, ww), dtype=np.float32,
                                     chunks=(1, t, hh, ww), **_GZIP)
@@ -291,11 +289,7 @@ class DatasetWriter:
                 self._h5.create_dataset(name, shape=(self.n, hh, ww),
                                         dtype=bool if name == "mask" else np.float32,
                                         chunks=(1, hh, ww), **_GZIP)
-        except BaseException:
-            import sys
-
-            self._stack.__exit__(*sys.exc_info())
-            raise
+            self._stack = stack.pop_all()  # kept open until finish() or __exit__
         self._extra: list[str] | None = None  # names, fixed by the first block
 
     def __enter__(self):
