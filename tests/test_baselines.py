@@ -415,6 +415,29 @@ def test_temporal_jitter_conserves_counts_and_has_the_stated_width():
     assert abs(width - JITTER_FWHM_M) <= 0.002 + 1e-9
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("delta_t", [0.01, 0.0005])  # 9 taps (shifted sums), 123 (conv1d)
+def test_temporal_jitter_equals_a_direct_gaussian_convolution_along_any_axis(dtype, delta_t):
+    gen = torch.Generator().manual_seed(0)
+    tau = torch.rand(2, 40, 3, 5, generator=gen, dtype=torch.float64)
+    sigma = JITTER_FWHM_M / (2 * math.sqrt(2 * math.log(2))) / delta_t
+    r = max(1, math.ceil(4 * sigma))
+    edges = (torch.arange(-r, r + 2, dtype=torch.float64) - 0.5) / (sigma * math.sqrt(2))
+    k = 0.5 * torch.diff(torch.erf(edges))
+    k = k / k.sum()
+    ref = torch.zeros_like(tau)  # y[t] = sum_j k[j] x[t + j - r], zero outside the window
+    for t in range(40):
+        for j in range(2 * r + 1):
+            if 0 <= t + j - r < 40:
+                ref[:, t] += k[j] * tau[:, t + j - r]
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    out = temporal_jitter(tau.to(dtype), delta_t)
+    assert out.dtype == dtype
+    torch.testing.assert_close(out.double(), ref, rtol=tol, atol=tol)
+    last = temporal_jitter(tau.to(dtype).movedim(1, -1), delta_t, dim=-1)
+    torch.testing.assert_close(last.movedim(-1, 1).double(), ref, rtol=tol, atol=tol)
+
+
 def test_volume_filters_peak_on_a_surface_and_morlet_keeps_its_band():
     vol = torch.zeros(1, 20, 9, 9, dtype=torch.float64)
     vol[0, 10] = 1.0
