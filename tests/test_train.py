@@ -660,47 +660,6 @@ def test_training_from_the_cache_learns_resumes_exactly_and_refuses_other_models
         load(None, [f"data.train={data[0]}", f"data.val={data[1]}", "data.cache=-1"])
 
 
-def test_channels_last_training_is_the_same_model_and_resumes_exactly(data, tmp_path):
-    from train.data import DatasetArrays, batches
-    from train.loop import geometry_of, load_model, losses, train
-
-    cfg = _physics_cfg(data)
-    tr = DatasetArrays(cfg["data"]["train"])
-    torch.manual_seed(0)
-    plain = build_model("physics", geometry_of(tr), **FIXED)
-    last = build_model("physics", geometry_of(tr), **FIXED)
-    last.load_state_dict(plain.state_dict())
-    last = last.to(memory_format=torch.channels_last)
-    assert last.net.down[0][0].weight.is_contiguous(memory_format=torch.channels_last)
-    tau, d, a, m = next(batches(tr, cfg, 1, train=True))
-    for model in (plain, last):
-        losses(model(tau), d, a, m, cfg["loss"]).backward()
-    for (k, p), q in zip(plain.named_parameters(), last.parameters(), strict=True):
-        torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=k)
-    # through train(): a killed channels-last run resumes to the same weights, and its
-    # checkpoint loads into an ordinary (contiguous) model with the same maps
-    cfg = _physics_cfg(data, cache=1)
-    cfg["optim"].update(epochs=2, channels_last=True)
-    train(cfg, tmp_path / "full", progress=False)
-    short = {**cfg, "optim": {**cfg["optim"], "time_budget_min": 1e-9}}
-    train(short, tmp_path / "cut", progress=False)
-    train(cfg, tmp_path / "cut", resume=True, progress=False)
-    wa = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["model"]
-    wb = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
-    for k in wa:
-        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0, msg=k)
-    w0 = wa["net.down.0.0.weight"]  # train() did train channels-last (torch.save keeps strides)
-    assert w0.is_contiguous(memory_format=torch.channels_last) and not w0.is_contiguous()
-    loaded = load_model(tmp_path / "full" / "last.pt")
-    assert loaded.net.down[0][0].weight.is_contiguous()
-    trained = build_model("physics", geometry_of(tr), **FIXED).to(
-        memory_format=torch.channels_last)
-    trained.load_state_dict(wa)
-    trained.eval()
-    with torch.no_grad():
-        torch.testing.assert_close(trained(tau), loaded(tau), rtol=1e-4, atol=1e-5)
-
-
 @pytest.mark.parametrize("family", sorted(MODELS))
 def test_a_capture_without_counts_shows_no_object(family, data):
     from train.data import DatasetArrays

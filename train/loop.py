@@ -239,8 +239,6 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
     va_data = DatasetArrays(cfg["data"]["val"])
     geom = geometry_of(tr_data)
     model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
-    if cfg["optim"].get("channels_last"):  # weights now; each convolution's output follows
-        model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["optim"]["lr"]),
                            weight_decay=float(cfg["optim"]["weight_decay"]))
     epochs = int(cfg["optim"]["epochs"])
