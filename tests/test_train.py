@@ -215,6 +215,38 @@ def test_resume_after_an_interruption_gives_the_same_weights(data, tmp_path):
     assert (tmp_path / "full" / "config.yaml").exists()
 
 
+def test_fit_budget_ends_the_schedule_inside_the_budget_and_a_resume_keeps_it(data,
+                                                                             tmp_path):
+    from train.loop import fit_horizon, train
+
+    assert fit_horizon(10, 100.0, 40.0, 10.0) == 6  # 1 run + floor(60 / 10.5) more
+    assert fit_horizon(10, 1000.0, 40.0, 10.0) == 10 and fit_horizon(10, 10.0, 40.0, 10.0) == 1
+
+    def rows(run):
+        lines = (tmp_path / run / "metrics.csv").read_text().strip().splitlines()[1:]
+        return [{"epoch": int(r.split(",")[0]), "lr": float(r.split(",")[7])} for r in lines]
+
+    # a budget spent by the first epoch: a plain run stops with its schedule cut short, a
+    # fit_budget run shortens the schedule to that one epoch and ends at a zero rate
+    train(_cfg(data, epochs=3, time_budget_min=1e-9), tmp_path / "cut", progress=False)
+    assert [r["epoch"] for r in rows("cut")] == [1] and rows("cut")[0]["lr"] > 0
+    fit = _cfg(data, epochs=3, time_budget_min=1e-9, fit_budget=True)
+    train(fit, tmp_path / "fit", progress=False)
+    assert [r["epoch"] for r in rows("fit")] == [1] and rows("fit")[0]["lr"] == 0
+    ck = torch.load(tmp_path / "fit" / "last.pt", weights_only=True)
+    assert ck["state"]["horizon"] == 1 and ck["scheduler"]["T_max"] == 1
+    train(fit, tmp_path / "fit", resume=True, progress=False)  # the horizon is kept
+    assert [r["epoch"] for r in rows("fit")] == [1]
+    # a budget that holds the whole schedule: the same run, bit for bit
+    train(_cfg(data, epochs=2), tmp_path / "plain", progress=False)
+    train(_cfg(data, epochs=2, time_budget_min=60, fit_budget=True), tmp_path / "roomy",
+          progress=False)
+    a = torch.load(tmp_path / "plain" / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "roomy" / "last.pt", weights_only=True)["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
 def test_early_stopping_and_config_errors(data, tmp_path):
     from train.config import TrainConfigError, load
     from train.loop import train
@@ -276,7 +308,8 @@ def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path):
     cmd = [torchrun, "--nproc_per_node", "2", "--master_port", "29517", "-m", "nlosnet.cli",
            "-q", "train", f"data.train={tr}", f"data.val={va}",
            f"model.options={json.dumps(TINY['unet'])}", "optim.batch_size=4",
-           "optim.epochs=2", "threads=1", "--out", str(out), "--no-progress"]
+           "optim.epochs=2", "threads=1", "optim.time_budget_min=60", "optim.fit_budget=true",
+           "--out", str(out), "--no-progress"]  # fit_budget: both ranks on one clock
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600,
                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -10,7 +10,11 @@ Keys::
             transpose (random x <-> y swaps of a square scan), cache (0, or K: draw K
             photon-budget realisations per scene once and cache the model's parameter-free
             front end, :class:`train.data.PreparedCache`; unet, or physics with features: 0)
-    optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min
+    optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min,
+            fit_budget (with a time budget: after the first epoch, shorten the cosine
+            schedule to the epochs that fit the rest of the budget at that epoch's pace, so
+            the learning rate reaches zero inside the budget on a slow machine as on a fast
+            one; the number is recorded and a resumed run keeps it)
     loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
             depth_norm (l1 | rmse | mse | huber: the masked depth penalty; rmse is the metric
             the bars are stated in, mse its square (hard batches weigh more), l1 favours the
@@ -30,7 +34,7 @@ DEFAULT = {
     "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
              "flips": True, "transpose": False, "cache": 0},
     "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
-              "time_budget_min": None},
+              "time_budget_min": None, "fit_budget": False},
     "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3, "depth_norm": "l1", "huber_m": 0.05,
              "depth_ce": 0.0},
     "seed": 0,
@@ -127,6 +131,9 @@ def check(cfg: dict) -> None:
         if not isinstance(o[k], (int, float)) or o[k] <= 0:
             raise TrainConfigError(f"config key 'optim.{k}': expected a positive number, got "
                                    f"{o[k]!r}")
+    if not isinstance(o.get("fit_budget", False), bool):
+        raise TrainConfigError("config key 'optim.fit_budget': expected true or false, got "
+                               f"{o['fit_budget']!r}")
     c = cfg["data"].get("cache") or 0
     if isinstance(c, bool) or not isinstance(c, int) or c < 0:
         raise TrainConfigError(f"config key 'data.cache': expected a whole number of "

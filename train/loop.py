@@ -219,6 +219,24 @@ def _dist():
     return dist.get_rank(), dist.get_world_size()
 
 
+def _slowest(*values: float) -> list[float]:
+    """Each value's maximum over the processes of a DDP run (all-reduce, float64)."""
+    import torch.distributed as dist
+
+    t = torch.tensor(values, dtype=torch.float64)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return t.tolist()
+
+
+def fit_horizon(epochs: int, budget_s: float, elapsed_s: float, epoch_s: float,
+                margin: float = 1.05) -> int:
+    """Epochs of a schedule that fit a time budget (``optim.fit_budget``): the first one
+    (already run, ``elapsed_s`` spent in all) plus as many more of ``epoch_s * margin``
+    seconds as the rest of ``budget_s`` holds; at least 1, at most ``epochs``."""
+    more = math.floor(max(0.0, budget_s - elapsed_s) / max(epoch_s * margin, 1e-9))
+    return int(max(1, min(int(epochs), 1 + more)))
+
+
 def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dict:
     """Train one model; returns the best validation metrics."""
     import yaml
@@ -243,14 +261,17 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
                            weight_decay=float(cfg["optim"]["weight_decay"]))
     epochs = int(cfg["optim"]["epochs"])
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
-    state = {"epoch": 0, "best": math.inf, "bad_epochs": 0, "elapsed": 0.0}
+    state = {"epoch": 0, "best": math.inf, "bad_epochs": 0, "elapsed": 0.0,
+             "horizon": epochs}
     rows: list[dict] = []
     if resume and (out / "last.pt").exists():
         ck = torch.load(out / "last.pt", weights_only=True, map_location="cpu")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
-        state = {k: ck["state"][k] for k in state}
+        state = {k: ck["state"].get(k, state[k]) for k in state}  # older: no horizon
+        if cfg["optim"].get("fit_budget"):
+            epochs = int(state["horizon"])
         rows = json.loads(ck["metrics"])
         log.info("%s: resuming after epoch %d", out, state["epoch"])
     elif resume:
@@ -293,10 +314,18 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
             bar.update(1)
             bar.set_postfix_str(f"loss {total / count:.4f}")
         bar.close()
-        sched.step()
         val_loss, metrics = evaluate(model, va_data, cfg)
         secs = time.perf_counter() - t0
         state["elapsed"] += secs
+        if world > 1:  # every process decides on the slowest one's clock: stop together
+            secs, state["elapsed"] = _slowest(secs, state["elapsed"])
+        if ep == 1 and budget is not None and cfg["optim"].get("fit_budget"):
+            epochs = fit_horizon(epochs, 60 * float(budget), state["elapsed"], secs)
+            sched.T_max = state["horizon"] = epochs  # before the first step: exact cosine
+            if rank == 0:
+                log.info("fit_budget: %d epochs fit the %s-min budget (%.1f s spent, %.1f s "
+                         "per epoch)", epochs, budget, state["elapsed"], secs)
+        sched.step()
         state["epoch"] = ep
         row = {"epoch": ep, "train_loss": total / max(count, 1), "val_loss": val_loss,
                **metrics, "lr": opt.param_groups[0]["lr"], "seconds": secs}
