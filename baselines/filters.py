@@ -151,8 +151,7 @@ def temporal_jitter(tau: torch.Tensor, delta_t: float, fwhm: float = JITTER_FWHM
     returns the input. A kernel of up to ``SHIFTED_TAPS`` bins is applied as a sum of
     shifted copies along ``dim`` (no transposed copy of the transient and no one-channel
     convolution: 2.9 against 3.9 ms for a 32 x 32 x 256 transient on one CPU thread, the
-    same numbers);
-    a longer one as a 1-D convolution.
+    same numbers); a longer one as a 1-D convolution.
     """
     if not fwhm >= 0:
         raise ValueError(f"fwhm: expected a length >= 0 (m), got {fwhm}")

@@ -234,7 +234,7 @@ def test_fit_budget_ends_the_schedule_inside_the_budget_and_a_resume_keeps_it(da
     train(fit, tmp_path / "fit", progress=False)
     assert [r["epoch"] for r in rows("fit")] == [1] and rows("fit")[0]["lr"] == 0
     ck = torch.load(tmp_path / "fit" / "last.pt", weights_only=True)
-    assert ck["state"]["horizon"] == 1 and ck["scheduler"]["T_max"] == 1
+    assert ck["scheduler"]["T_max"] == 1  # the horizon, recorded
     train(fit, tmp_path / "fit", resume=True, progress=False)  # the horizon is kept
     assert [r["epoch"] for r in rows("fit")] == [1]
     # a budget that holds the whole schedule: the same run, bit for bit

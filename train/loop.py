@@ -261,17 +261,16 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
                            weight_decay=float(cfg["optim"]["weight_decay"]))
     epochs = int(cfg["optim"]["epochs"])
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
-    state = {"epoch": 0, "best": math.inf, "bad_epochs": 0, "elapsed": 0.0,
-             "horizon": epochs}
+    state = {"epoch": 0, "best": math.inf, "bad_epochs": 0, "elapsed": 0.0}
     rows: list[dict] = []
     if resume and (out / "last.pt").exists():
         ck = torch.load(out / "last.pt", weights_only=True, map_location="cpu")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
-        state = {k: ck["state"].get(k, state[k]) for k in state}  # older: no horizon
-        if cfg["optim"].get("fit_budget"):
-            epochs = int(state["horizon"])
+        state = {k: ck["state"][k] for k in state}
+        if cfg["optim"].get("fit_budget"):  # the horizon chosen after epoch 1
+            epochs = int(sched.T_max)
         rows = json.loads(ck["metrics"])
         log.info("%s: resuming after epoch %d", out, state["epoch"])
     elif resume:
@@ -321,7 +320,7 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
             secs, state["elapsed"] = _slowest(secs, state["elapsed"])
         if ep == 1 and budget is not None and cfg["optim"].get("fit_budget"):
             epochs = fit_horizon(epochs, 60 * float(budget), state["elapsed"], secs)
-            sched.T_max = state["horizon"] = epochs  # before the first step: exact cosine
+            sched.T_max = epochs  # before the first step: an exact cosine; checkpointed
             if rank == 0:
                 log.info("fit_budget: %d epochs fit the %s-min budget (%.1f s spent, %.1f s "
                          "per epoch)", epochs, budget, state["elapsed"], secs)
