@@ -576,6 +576,18 @@ def test_the_realisation_cache_holds_the_front_end_of_seeded_photon_draws(data):
                                  lambda x: x.flip((-2, -1))) if torch.equal(op(z0), z1)]
         assert len(flipped) >= 1 and torch.equal(flipped[0](d0), d1)
 
+    # gather: the values of advanced indexing, then the flips and the swap, contiguous
+    r = torch.tensor([1, 0, 1, 1, 0])
+    idx = torch.tensor([3, 3, 0, 31, 17])
+    for dims in ([], [-1], [-2], [-2, -1]):
+        for swap in (False, True):
+            want = cache.inputs[r, idx].float()
+            want = want.flip(dims) if dims else want
+            want = want.transpose(-1, -2) if swap else want
+            got = cache.gather(r, idx, dims, swap)
+            assert got.is_contiguous() and got.dtype == torch.float32
+            assert torch.equal(got, want), (dims, swap)
+
 
 def test_the_cache_reads_the_clean_transients_a_chunk_at_a_time_with_the_same_result(
         data, tmp_path):

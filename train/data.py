@@ -295,6 +295,47 @@ class PreparedCache:
         self.k = int(k)
         self.seconds = time.perf_counter() - t0
 
+    def gather(self, r: torch.Tensor, idx: torch.Tensor, dims=(), swap: bool = False
+               ) -> torch.Tensor:
+        """Realisation ``r[i]`` of scene ``idx[i]`` for each ``i``, flipped along ``dims`` and
+        then, with ``swap``, its wall axes swapped: ``(B, C, H, W)`` float32, contiguous.
+
+        The same values as ``cache.inputs[r, idx].float()`` with the flips and swap applied
+        after, in one float16 -> float32 copy per item (advanced indexing of the float16
+        cache goes element by element on a CPU, and the flips would copy the batch again).
+        """
+        out = torch.empty((len(idx), *self.inputs.shape[2:]), dtype=torch.float32)
+        for q, (rq, iq) in enumerate(zip(r.tolist(), idx.tolist(), strict=True)):
+            v = self.inputs[rq, iq]
+            if dims:
+                v = v.flip(list(dims))
+            out[q].copy_(v.transpose(-1, -2) if swap else v)
+        return out
+
+
+def _symmetry(gen: torch.Generator, cfg: dict, shape) -> tuple[list[int], bool]:
+    """The training symmetry of one batch, drawn from ``gen``: the wall axes to flip and
+    whether to swap them (``data.flips``, ``data.transpose``; a swap only for a square
+    scan)."""
+    dims: list[int] = []
+    if cfg["data"]["flips"]:
+        fy, fx = torch.rand(2, generator=gen) < 0.5
+        dims = [i for i, f in ((-2, fy), (-1, fx)) if f]
+    swap = False
+    if cfg["data"].get("transpose") and shape[-1] == shape[-2]:
+        swap = bool(torch.rand(1, generator=gen) < 0.5)
+    return dims, swap
+
+
+def _apply_symmetry(xs, dims: list[int], swap: bool):
+    """Each of ``xs`` flipped along ``dims`` and then, with ``swap``, its last two axes
+    swapped (views)."""
+    if dims:
+        xs = [x.flip(dims) for x in xs]
+    if swap:
+        xs = [x.transpose(-1, -2) for x in xs]
+    return tuple(xs)
+
 
 def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: int = 0,
             world: int = 1, cache: PreparedCache | None = None):
@@ -318,10 +359,14 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
             continue
         idx = torch.as_tensor(order[j * bs:(j + 1) * bs])
         gen = _generator(seed, epoch, j, 1 if train else 2)
-        if train and cache is not None:
+        d, a, m = data.depth[idx], data.albedo[idx], data.mask[idx]
+        if train and cache is not None:  # the symmetry drawn first: gen has no other use here
             r = torch.randint(cache.k, (len(idx),), generator=_generator(seed, epoch, j, 4))
-            tau = cache.inputs[r, idx].float()
-        elif train and photons is not None and data.clean is not None:
+            dims, swap = _symmetry(gen, cfg, d.shape)
+            tau = cache.gather(r, idx, dims, swap)
+            yield (tau, *_apply_symmetry((d, a, m), dims, swap))
+            continue
+        if train and photons is not None and data.clean is not None:
             item_gens = [_generator(seed, epoch, j, 3, k) for k in range(len(idx))]
             tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
                                 cfg["data"]["background"], gen, item_gens, threads)
@@ -330,13 +375,9 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
                 raise ValueError(f"{data.path}: the stored counts were not loaded "
                                  "(DatasetArrays(noisy=False))")
             tau = data.noisy[idx]
-        d, a, m = data.depth[idx], data.albedo[idx], data.mask[idx]
-        if train and cfg["data"]["flips"]:
-            fy, fx = torch.rand(2, generator=gen) < 0.5
-            dims = [i for i, f in ((-2, fy), (-1, fx)) if f]
-            if dims:
-                tau, d, a, m = (x.flip(dims) for x in (tau, d, a, m))
-        if train and cfg["data"].get("transpose") and tau.shape[-1] == tau.shape[-2]:
-            if bool(torch.rand(1, generator=gen) < 0.5):
-                tau, d, a, m = (x.transpose(-1, -2) for x in (tau, d, a, m))
+        if not train:
+            yield tau, d, a, m
+            continue
+        dims, swap = _symmetry(gen, cfg, d.shape)
+        tau, d, a, m = _apply_symmetry((tau, d, a, m), dims, swap)
         yield tau, d, a, m
