@@ -364,20 +364,18 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
             r = torch.randint(cache.k, (len(idx),), generator=_generator(seed, epoch, j, 4))
             dims, swap = _symmetry(gen, cfg, d.shape)
             tau = cache.gather(r, idx, dims, swap)
-            yield (tau, *_apply_symmetry((d, a, m), dims, swap))
-            continue
-        if train and photons is not None and data.clean is not None:
-            item_gens = [_generator(seed, epoch, j, 3, k) for k in range(len(idx))]
-            tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
-                                cfg["data"]["background"], gen, item_gens, threads)
+            d, a, m = _apply_symmetry((d, a, m), dims, swap)
         else:
-            if data.noisy is None:
+            if train and photons is not None and data.clean is not None:
+                item_gens = [_generator(seed, epoch, j, 3, k) for k in range(len(idx))]
+                tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
+                                    cfg["data"]["background"], gen, item_gens, threads)
+            elif data.noisy is None:
                 raise ValueError(f"{data.path}: the stored counts were not loaded "
                                  "(DatasetArrays(noisy=False))")
-            tau = data.noisy[idx]
-        if not train:
-            yield tau, d, a, m
-            continue
-        dims, swap = _symmetry(gen, cfg, d.shape)
-        tau, d, a, m = _apply_symmetry((tau, d, a, m), dims, swap)
+            else:
+                tau = data.noisy[idx]
+            if train:  # drawn after the photon draws, which take gen first
+                dims, swap = _symmetry(gen, cfg, d.shape)
+                tau, d, a, m = _apply_symmetry((tau, d, a, m), dims, swap)
         yield tau, d, a, m
