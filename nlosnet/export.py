@@ -86,7 +86,10 @@ def normalisation(model) -> dict:
     """What the exported graph does to its input before the learned layers (for the sidecar:
     the input is raw counts, nothing is to be done to them outside the graph)."""
     k_bg = int(getattr(model, "k_bg", 0))
-    steps = [f"per-point background: mean of the first {k_bg} bins subtracted"] if k_bg else []
+    fb = int(getattr(model, "front_binning", 1))
+    steps = [f"counts summed over each {fb} consecutive bins"] if fb > 1 else []
+    if k_bg:
+        steps.append(f"per-point background: mean of the first {k_bg} bins subtracted")
     steps.append("learned layers: log1p(counts / mean count per bin of the capture)")
     if model.family != "unet":
         steps.append("LCT layers: counts / mean count per bin of the capture (linear)")

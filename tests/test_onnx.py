@@ -29,15 +29,16 @@ TINY = {"unet": {"base": 8, "levels": 2, "depth_bins": 8, "evidence": True},
 PARITY = 1e-4  # max |onnxruntime - torch| relative to each output's range (float32)
 
 
-def _checkpoint(path, family, seed=0, geometry=GEOM):
+def _checkpoint(path, family, seed=0, geometry=GEOM, options=None):
+    options = TINY[family] if options is None else options
     torch.manual_seed(seed)
-    model = build_model(family, geometry, **TINY[family]).eval()
+    model = build_model(family, geometry, **options).eval()
     if family == "physics":  # non-trivial BatchNorm statistics, as after training
         for m in model.modules():
             if isinstance(m, torch.nn.BatchNorm2d):
                 m.running_mean.uniform_(-0.5, 0.5)
                 m.running_var.uniform_(0.5, 2.0)
-    cfg = {"model": {"family": family, "options": TINY[family]}, "seed": seed}
+    cfg = {"model": {"family": family, "options": options}, "seed": seed}
     torch.save({"model": model.state_dict(), "config": json.dumps(cfg),
                 "geometry": json.dumps(geometry.to_dict())}, path)
     return model
@@ -123,6 +124,25 @@ def test_export_matches_torch_in_onnxruntime(exported, family):
         for i, name in enumerate(OUTPUTS):
             assert got[i].shape == (x.shape[0], 8, 8)
             assert _rel_diff(ref[:, i], got[i]) <= PARITY, (what, name)
+
+
+def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path):
+    """``counts_binning``: the sums are taken inside the graph, which matches torch."""
+    model = _checkpoint(tmp_path / "cb.pt", "physics",
+                        options={**TINY["physics"], "counts_binning": 2})
+    proc = _run_cli("export", tmp_path / "cb.pt", "--out", tmp_path / "cb.onnx")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    side = json.loads((tmp_path / "cb.onnx.json").read_text())
+    assert side["normalisation"]["inside_graph"][0] == "counts summed over each 2 " \
+        "consecutive bins"
+    assert side["normalisation"]["background_bins"] == 18
+    sess = ort.InferenceSession(str(tmp_path / "cb.onnx"), providers=["CPUExecutionProvider"])
+    x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(2)]))
+    with torch.no_grad():
+        ref = model(x).numpy()
+    got = sess.run(None, {"transient": x.numpy()})
+    for i in range(3):
+        assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
 
 
 def test_export_fails_naming_the_operator_and_writes_nothing(tmp_path, monkeypatch):

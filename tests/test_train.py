@@ -132,6 +132,24 @@ def test_unet_options_give_maps_in_range_and_learn(options, data):
         build_model("unet", GEOM, encoder="transformer")
 
 
+@pytest.mark.parametrize("options", [{"counts_binning": 2},
+                                     {"counts_binning": 4, "features": 0}])
+def test_physics_options_give_maps_in_range_and_learn(options, data):
+    from train.data import DatasetArrays, batches
+
+    torch.manual_seed(0)
+    model = build_model("physics", GEOM, **{**TINY["physics"], **options})
+    cfg = _cfg(data, "physics")
+    tau, d, a, m = next(batches(DatasetArrays(data[0]), cfg, 1, train=True))
+    pred = model(tau)
+    assert pred.shape == (8, 3, 8, 8) and torch.isfinite(pred).all()
+    assert ((pred[:, 0] >= GEOM.z_min) & (pred[:, 0] <= GEOM.z_max)).all()
+    assert model.encode.net[0].in_channels == GEOM.n_bins // options.get("counts_binning", 1)
+    _assert_steps_lower_the_loss(model, pred, tau, d, a, m, cfg)
+    with torch.no_grad():  # still free of the photon budget's scale
+        torch.testing.assert_close(model(tau * 1e5), model(tau), atol=2e-3, rtol=2e-3)
+
+
 def test_depth_norms_and_a_soft_argmax_head():
     from nlosnet.models.unet import MapsHead
     from train.loop import losses
@@ -587,6 +605,63 @@ def test_the_realisation_cache_holds_the_front_end_of_seeded_photon_draws(data):
             got = cache.gather(r, idx, dims, swap)
             assert got.is_contiguous() and got.dtype == torch.float32
             assert torch.equal(got, want), (dims, swap)
+
+
+def test_counts_binning_makes_the_model_a_function_of_bin_sums_and_the_cache_draws_them(
+        data):
+    """``counts_binning = c``: the physics model sees only sums of ``c`` bins (its log counts
+    too), so transients with the same sums give the same maps, and the realisation cache
+    draws the Poisson counts of the sums directly (``binning = c``)."""
+    from nlosnet.models.normalise import bin_sum
+    from train.data import DatasetArrays, PreparedCache, spad_resample
+    from train.data import _generator as key
+    from train.loop import _build_cache
+
+    torch.manual_seed(0)
+    model = build_model("physics", GEOM, **FIXED, counts_binning=2).eval()
+    assert model.front_binning == 2 and model.k_bg == 18  # early_bins(GEOM): 9 whole sums
+    ds = DatasetArrays(data[0])
+    tau = ds.noisy[:4]
+    moved = torch.zeros_like(tau)  # each pair's counts all in its first bin: same sums
+    moved[:, 0::2] = tau[:, 0::2] + tau[:, 1::2]
+    assert not torch.equal(moved, tau)
+    with torch.no_grad():
+        z = model.prepare(tau)
+        assert z.shape == (4, 8 + 1 + GEOM.n_bins // 2, 8, 8)
+        torch.testing.assert_close(model.prepare_binned(bin_sum(tau, 2)), z, rtol=0, atol=0)
+        torch.testing.assert_close(model.forward_prepared(z), model(tau), rtol=0, atol=0)
+        torch.testing.assert_close(model(moved), model(tau), rtol=0, atol=0)
+        # not a function of the sums without it: the full-resolution model tells them apart
+        full = build_model("physics", GEOM, **FIXED).eval()
+        assert not torch.equal(full(moved), full(tau))
+    for bad in (3, 8, 0):  # must divide time_binning (4) and n_bins
+        with pytest.raises(ValueError, match="counts_binning"):
+            build_model("physics", GEOM, **FIXED, counts_binning=bad)
+    # the cache: the counts of the sums, drawn with the cache's keys
+    cfg = _physics_cfg(data, cache=1)
+    cfg["model"]["options"] = {**FIXED, "counts_binning": 2}
+    cache = _build_cache(model, ds, cfg, False)
+    assert cache.inputs.shape == (1, 32, 8 + 1 + GEOM.n_bins // 2, 8, 8)
+    idx = torch.arange(0, 32)
+    lam = bin_sum(ds.clean[idx], 2)
+    counts = spad_resample(lam, ds.per_point[idx], cfg["data"]["photons"],
+                           cfg["data"]["background"], key(0, 7, 0, 0),
+                           [key(0, 7, 0, 0, q) for q in range(32)])
+    assert torch.equal(counts, counts.round()) and counts.shape[1] == GEOM.n_bins // 2
+    with torch.no_grad():
+        want = model.prepare_binned(counts)
+    torch.testing.assert_close(cache.inputs[0].float(), want, rtol=2e-3, atol=2e-3)
+    again = PreparedCache(ds, model.prepare_binned, 1, cfg["data"]["photons"],
+                          cfg["data"]["background"], seed=0, binning=2)
+    assert torch.equal(again.inputs, cache.inputs)
+    # drawn for sums, the background is spread per sum: twice the per-bin rate
+    gen = key(5)
+    many = torch.stack([spad_resample(lam[:1], ds.per_point[:1], [1e4, 1e4], [0.5, 0.5],
+                                      gen, [key(5, q)]) for q in range(200)])
+    scale = 1e4 / float(ds.per_point[0])
+    want_mean = lam[:1] * scale + 2 * 0.5 * 1e4 / GEOM.n_bins
+    err = (many.mean(0) - want_mean).abs().max() / want_mean.max()
+    assert err < 0.05, err
 
 
 def test_the_cache_reads_the_clean_transients_a_chunk_at_a_time_with_the_same_result(

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from baselines.filters import JITTER_FWHM_M, temporal_jitter
+from nlosnet.models.normalise import bin_sum
 
 
 class DatasetArrays:
@@ -233,6 +234,11 @@ class PreparedCache:
     realisation ``r`` and scene (budgets and backgrounds drawn as in training, from
     ``(seed, r, chunk)``, so the cache depends on the seed only). Needs the clean transients.
     ``seconds``: the time it took to build (a training run counts it in its budget).
+    ``binning > 1``: ``prepare`` takes transients summed over that many bins (a model that
+    depends on nothing else, :meth:`nlosnet.models.LCTNet.prepare_binned`), and the photon
+    counts of the sums are drawn directly: the same distribution as summing the counts of
+    each bin (a sum of independent Poisson counts is a Poisson count), ``binning`` times
+    fewer draws.
 
     Under DDP (``world > 1``, a ``torch.distributed`` process group initialised) each process
     builds every ``world``-th chunk, ``rank`` first, and the chunks are then summed across the
@@ -246,7 +252,7 @@ class PreparedCache:
 
     def __init__(self, data: DatasetArrays, prepare, k: int, photons, background,
                  seed: int = 0, threads: int = 1, progress: bool = False, rank: int = 0,
-                 world: int = 1):
+                 world: int = 1, binning: int = 1):
         import time
 
         from tqdm import tqdm
@@ -262,8 +268,9 @@ class PreparedCache:
                              f"world {world}")
         n, c = len(data), self.CHUNK
         n_chunks = math.ceil(n / c)
+        b = int(binning)
         with torch.no_grad():  # the front end's output shape, from one scene
-            z1 = prepare(data.clean_range(0, 1)[0])
+            z1 = prepare(bin_sum(data.clean_range(0, 1)[0], b))
         self.inputs = torch.zeros((int(k), n, *z1.shape[1:]), dtype=torch.float16)
         owned: dict[int, list[int]] = {}  # chunk -> the realisations this process builds
         for r in range(int(k)):
@@ -276,6 +283,7 @@ class PreparedCache:
             for j in sorted(owned):  # each chunk's clean transients read once
                 i0, i1 = j * c, min(n, (j + 1) * c)
                 clean, per_point = data.clean_range(i0, i1)
+                clean = bin_sum(clean, b)  # the mean counts per point are the same
                 for r in owned[j]:
                     gen = _generator(seed, 7, r, j)
                     item_gens = [_generator(seed, 7, r, j, q) for q in range(i1 - i0)]

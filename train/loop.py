@@ -155,9 +155,10 @@ def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool, rank: in
         raise TrainConfigError("config key 'data.cache': needs data.photons (it caches "
                                "photon-budget draws)")
     threads = max(1, int(cfg.get("threads") or torch.get_num_threads()))
-    return PreparedCache(data, model.prepare, k, cfg["data"]["photons"],
-                         cfg["data"]["background"], int(cfg["seed"]), threads, progress,
-                         rank=rank, world=world)
+    fb = int(getattr(model, "front_binning", 1))  # counts drawn for bin sums where it can
+    return PreparedCache(data, model.prepare_binned if fb > 1 else model.prepare, k,
+                         cfg["data"]["photons"], cfg["data"]["background"], int(cfg["seed"]),
+                         threads, progress, rank=rank, world=world, binning=fb)
 
 
 def map_metrics(pred: torch.Tensor, depth, albedo, mask) -> dict:

@@ -34,6 +34,15 @@ def bin_mean(x: torch.Tensor, binning: int) -> torch.Tensor:
     return x.reshape(-1, t // binning, binning, h, w).sum(2) / binning
 
 
+def bin_sum(x: torch.Tensor, binning: int) -> torch.Tensor:
+    """``(B, T, H, W) -> (B, T / binning, H, W)``: the sum of each ``binning`` bins (counts
+    stay counts)."""
+    if binning == 1:
+        return x
+    _, t, h, w = x.shape
+    return x.reshape(-1, t // binning, binning, h, w).sum(2)
+
+
 def lct_inputs(tau: torch.Tensor, binning: int, eps: float = 1e-12):
     """The two inputs of an LCT model, in one pass over the full-resolution transient:
     ``normalise_counts(tau)`` ``(B, T, H, W)`` and ``bin_mean(scale_counts(tau), binning)``

@@ -28,7 +28,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from nlosnet.models.geometry import ModelGeometry
-from nlosnet.models.normalise import bin_mean, early_bins, lct_inputs, subtract_background
+from nlosnet.models.normalise import (
+    bin_mean,
+    bin_sum,
+    early_bins,
+    lct_inputs,
+    subtract_background,
+)
 from nlosnet.models.unet import (
     MapsHead,
     TemporalEncoder,
@@ -95,20 +101,33 @@ class LCTNet(nn.Module):
     ``depth_bins = planes``), and with ``evidence`` each plane's logit also gets the LCT
     profile at that plane times a learned gain (starting at ``gain``): the model starts from
     the classical answer (a soft LCT peak) and learns where to depart from it.
+
+    ``counts_binning = c`` (a divisor of ``time_binning``): the model sums each ``c`` bins
+    first and sees nothing else (the log counts have ``T / c`` channels, the background
+    window is whole sums), so it is a function of the binned transient and training can
+    draw the counts of the sums (:meth:`prepare_binned`).
     """
 
     family = "physics"
 
     def __init__(self, geometry: ModelGeometry, features: int = 1, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
-                 evidence: bool = True, gain: float = 5.0, norm: str = "group"):
+                 evidence: bool = True, gain: float = 5.0, norm: str = "group",
+                 counts_binning: int = 1):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
         self.binning = int(time_binning)
-        self.k_bg = early_bins(geometry)
+        self.front_binning = int(counts_binning)
+        fb = self.front_binning
+        if fb < 1 or self.binning % fb or geometry.n_bins % fb:
+            raise ValueError(f"counts_binning: expected a divisor of time_binning = "
+                             f"{self.binning} and of n_bins = {geometry.n_bins}, got {fb}")
+        # with fb > 1 everything runs on fb-bin sums, the background window included (whole
+        # sums only; k_bg counts input bins): the model is a function of the binned transient
+        self.k_bg = early_bins(geometry) // fb * fb
         self.embed = TemporalFeatures(features) if self.features else None
         self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
-        self.encode = TemporalEncoder(geometry.n_bins, base * 2)
+        self.encode = TemporalEncoder(geometry.n_bins // fb, base * 2)
         self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
         self.net = UNet2D((features + 1) * planes + 1 + base * 2, self.head.channels, base,
                           levels, norm)
@@ -122,18 +141,29 @@ class LCTNet(nn.Module):
         return self.embed is None
 
     def prepare(self, tau: torch.Tensor) -> torch.Tensor:
-        """The parameter-free front end, ``(B, T, H, W) -> (B, P + 1 + T, H, W)``: the LCT
-        profiles (``P`` planes), the log brightness and the log-compressed counts, in that
-        order along channels (``features = 0`` only)."""
+        """The parameter-free front end, ``(B, T, H, W) -> (B, P + 1 + T / c, H, W)``: the
+        LCT profiles (``P`` planes), the log brightness and the log-compressed counts (of
+        sums of ``c = counts_binning`` bins), in that order along channels (``features = 0``
+        only)."""
+        return self.prepare_binned(bin_sum(tau, self.front_binning))
+
+    def prepare_binned(self, tau_b: torch.Tensor) -> torch.Tensor:
+        """:meth:`prepare` of a transient already summed over ``counts_binning`` bins
+        ``(B, T / c, H, W)``: the model depends on nothing else, so training may draw the
+        photon counts of the sums directly (a sum of Poisson counts is a Poisson count)."""
         if not self.has_fixed_front:
             raise ValueError("prepare: needs features = 0 (learned features feed the LCT)")
-        return torch.cat(self._front(tau), 1)
+        return torch.cat(self._front_binned(tau_b), 1)
 
     def _front(self, tau: torch.Tensor):
         """``(profile, bright, x)``: the LCT profiles and log brightness of the background-
         subtracted, mean-scaled transient, and its log-compressed counts."""
-        tau = subtract_background(tau, self.k_bg)
-        x, lin = lct_inputs(tau, self.binning)
+        return self._front_binned(bin_sum(tau, self.front_binning))
+
+    def _front_binned(self, tau_b: torch.Tensor):
+        fb = self.front_binning  # the background needs 8 bins' worth of early sums
+        tau_b = subtract_background(tau_b, self.k_bg // fb, min_bins=-(-8 // fb))
+        x, lin = lct_inputs(tau_b, self.binning // self.front_binning)
         return (*point_profiles(self.lct(lin)), x)
 
     def forward_prepared(self, z: torch.Tensor) -> torch.Tensor:
@@ -152,7 +182,8 @@ class LCTNet(nn.Module):
         profile, bright, x = self._front(tau)
         extra = []
         if self.embed is not None:
-            f = self.embed(bin_mean(x, self.binning))  # (B, F, T', H, W)
+            tb = self.binning // self.front_binning
+            f = self.embed(bin_mean(x, tb))  # (B, F, T', H, W)
             vol = self.lct(f.reshape(b * self.features, -1, h, w))
             extra.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
         return self._learned(profile, bright, x, extra)

@@ -135,7 +135,7 @@ def no_object_without_counts(maps: torch.Tensor, x: torch.Tensor,
     normalised counts ``x (B, ...)`` (>= 0) hold no positive value: a capture without any
     return above its background shows no object, whatever the network would make of an
     input it never saw in training. Other items are returned unchanged."""
-    empty = (x.flatten(1).amax(1) <= 0).view(-1, 1, 1)
+    empty = (x.amax(tuple(range(1, x.dim()))) <= 0).view(-1, 1, 1)  # no copy of a view
     fg = torch.where(empty, torch.full_like(maps[:, 2], logit), maps[:, 2])
     return torch.cat([maps[:, :2], fg.unsqueeze(1)], 1)
 
