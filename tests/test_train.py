@@ -639,8 +639,7 @@ def test_counts_binning_makes_the_model_a_function_of_bin_sums_and_the_cache_dra
             build_model("physics", GEOM, **FIXED, counts_binning=bad)
     # the cache: the counts of the sums, drawn with the cache's keys
     cfg = _physics_cfg(data, cache=1)
-    cfg["model"]["options"] = {**FIXED, "counts_binning": 2}
-    cache = _build_cache(model, ds, cfg, False)
+    cache = _build_cache(model, ds, cfg, False)  # the binning comes from the model
     assert cache.inputs.shape == (1, 32, 8 + 1 + GEOM.n_bins // 2, 8, 8)
     idx = torch.arange(0, 32)
     lam = bin_sum(ds.clean[idx], 2)

@@ -30,8 +30,7 @@ def bin_mean(x: torch.Tensor, binning: int) -> torch.Tensor:
     """``(B, T, H, W) -> (B, T / binning, H, W)``: the mean of each ``binning`` bins."""
     if binning == 1:
         return x
-    _, t, h, w = x.shape
-    return x.reshape(-1, t // binning, binning, h, w).sum(2) / binning
+    return bin_sum(x, binning) / binning
 
 
 def bin_sum(x: torch.Tensor, binning: int) -> torch.Tensor:

@@ -125,6 +125,7 @@ class LCTNet(nn.Module):
         # with fb > 1 everything runs on fb-bin sums, the background window included (whole
         # sums only; k_bg counts input bins): the model is a function of the binned transient
         self.k_bg = early_bins(geometry) // fb * fb
+        self.sums_per_lct_bin = self.binning // fb
         self.embed = TemporalFeatures(features) if self.features else None
         self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
         self.encode = TemporalEncoder(geometry.n_bins // fb, base * 2)
@@ -163,7 +164,7 @@ class LCTNet(nn.Module):
     def _front_binned(self, tau_b: torch.Tensor):
         fb = self.front_binning  # the background needs 8 bins' worth of early sums
         tau_b = subtract_background(tau_b, self.k_bg // fb, min_bins=-(-8 // fb))
-        x, lin = lct_inputs(tau_b, self.binning // self.front_binning)
+        x, lin = lct_inputs(tau_b, self.sums_per_lct_bin)
         return (*point_profiles(self.lct(lin)), x)
 
     def forward_prepared(self, z: torch.Tensor) -> torch.Tensor:
@@ -182,8 +183,7 @@ class LCTNet(nn.Module):
         profile, bright, x = self._front(tau)
         extra = []
         if self.embed is not None:
-            tb = self.binning // self.front_binning
-            f = self.embed(bin_mean(x, tb))  # (B, F, T', H, W)
+            f = self.embed(bin_mean(x, self.sums_per_lct_bin))  # (B, F, T', H, W)
             vol = self.lct(f.reshape(b * self.features, -1, h, w))
             extra.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
         return self._learned(profile, bright, x, extra)
