@@ -315,17 +315,23 @@ def test_a_model_refuses_a_capture_of_another_geometry():
                         laser_grid_xyz=np.zeros((1, 1, 3))))
 
 
-def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path):
+@pytest.mark.parametrize("family", ["unet", "physics"])
+def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path, family):
     """torchrun --nproc_per_node 2 (gloo): the two ranks train on alternate batches, rank 0
-    writes the checkpoints, and the sidecar records the world size."""
+    writes the checkpoints, and the sidecar records the world size. ``physics`` is the
+    shipped family's path: a cached front end, and an LCT whose sparse resampling buffers
+    gloo cannot broadcast (DDP must leave them out; it crashed on them before)."""
     torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
     if not os.path.exists(torchrun):
         pytest.skip("torchrun not installed")
     tr, va = data
     out = tmp_path / "ddp"
-    cmd = [torchrun, "--nproc_per_node", "2", "--master_port", "29517", "-m", "nlosnet.cli",
-           "-q", "train", f"data.train={tr}", f"data.val={va}",
-           f"model.options={json.dumps(TINY['unet'])}", "optim.batch_size=4",
+    opts = TINY["unet"] if family == "unet" else FIXED
+    port = {"unet": "29517", "physics": "29518"}[family]
+    cmd = [torchrun, "--nproc_per_node", "2", "--master_port", port, "-m", "nlosnet.cli",
+           "-q", "train", f"data.train={tr}", f"data.val={va}", f"model.family={family}",
+           f"model.options={json.dumps(opts)}", "optim.batch_size=4",
+           f"data.cache={int(family == 'physics')}",
            "optim.epochs=2", "threads=1", "optim.time_budget_min=60", "optim.fit_budget=true",
            "--out", str(out), "--no-progress"]  # fit_budget: both ranks on one clock
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600,

@@ -140,6 +140,16 @@ class _Prepared(torch.nn.Module):
         return self.model.forward_prepared(z)
 
 
+def derived_buffers(module: torch.nn.Module) -> list[str]:
+    """Names of the buffers of ``module`` that are not in its state dict (non-persistent):
+    constants every process builds from the geometry, such as the LCT's sparse resampling
+    matrices. DDP must not broadcast them (gloo has no sparse broadcast, and they are equal
+    everywhere by construction); the learned state (parameters, BatchNorm statistics) is
+    still synchronised."""
+    kept = set(module.state_dict())
+    return [name for name, _ in module.named_buffers() if name not in kept]
+
+
 def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool, rank: int = 0,
                  world: int = 1):
     """The :class:`train.data.PreparedCache` that ``data.cache`` asks for, or None."""
@@ -285,7 +295,9 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
         tr_data.clean = None  # the cache replaces it: free the memory
     net = model if cache is None else _Prepared(model)
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(net)
+        ddp = torch.nn.parallel.DistributedDataParallel
+        ddp._set_params_and_buffers_to_ignore_for_model(net, derived_buffers(net))
+        net = ddp(net)
     if rank == 0:
         _atomic_bytes(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
     n_batches = len(tr_data) // int(cfg["optim"]["batch_size"])
