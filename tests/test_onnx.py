@@ -126,10 +126,14 @@ def test_export_matches_torch_in_onnxruntime(exported, family):
             assert _rel_diff(ref[:, i], got[i]) <= PARITY, (what, name)
 
 
-def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path):
-    """``counts_binning``: the sums are taken inside the graph, which matches torch."""
+@pytest.mark.parametrize("residual", [False, True])
+def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path, residual):
+    """``counts_binning``: the sums are taken inside the graph, which matches torch (also
+    with the U-Net's residual blocks, whose BatchNorms onnxruntime folds into the
+    convolutions before the shortcut's addition)."""
     model = _checkpoint(tmp_path / "cb.pt", "physics",
-                        options={**TINY["physics"], "counts_binning": 2})
+                        options={**TINY["physics"], "counts_binning": 2,
+                                 "residual": residual})
     proc = _run_cli("export", tmp_path / "cb.pt", "--out", tmp_path / "cb.onnx")
     assert proc.returncode == 0, proc.stderr[-2000:]
     side = json.loads((tmp_path / "cb.onnx.json").read_text())

@@ -13,6 +13,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from nlosnet.models import MODELS, ModelGeometry, build_model
 
@@ -133,7 +134,8 @@ def test_unet_options_give_maps_in_range_and_learn(options, data):
 
 
 @pytest.mark.parametrize("options", [{"counts_binning": 2},
-                                     {"counts_binning": 4, "features": 0}])
+                                     {"counts_binning": 4, "features": 0},
+                                     {"residual": True, "features": 0, "norm": "batch"}])
 def test_physics_options_give_maps_in_range_and_learn(options, data):
     from train.data import DatasetArrays, batches
 
@@ -148,6 +150,26 @@ def test_physics_options_give_maps_in_range_and_learn(options, data):
     _assert_steps_lower_the_loss(model, pred, tau, d, a, m, cfg)
     with torch.no_grad():  # still free of the photon budget's scale
         torch.testing.assert_close(model(tau * 1e5), model(tau), atol=2e-3, rtol=2e-3)
+
+
+def test_residual_blocks_add_their_shortcut():
+    """A :class:`ResBlock` whose body outputs zero is SiLU of its shortcut: the input itself
+    when the channels stay, its 1x1 convolution when they change; the U-Net uses them only
+    when asked."""
+    from nlosnet.models.unet import ResBlock, UNet2D
+
+    torch.manual_seed(0)
+    x = torch.randn(2, 6, 8, 8)
+    for cin, cout in ((6, 6), (6, 10)):
+        blk = ResBlock(cin, cout, "batch").eval()
+        with torch.no_grad():
+            blk.body[-1].weight.zero_()
+            blk.body[-1].bias.zero_()
+        want = F.silu(x if cin == cout else blk.skip(x))
+        torch.testing.assert_close(blk(x), want)
+        assert isinstance(blk.skip, torch.nn.Identity) == (cin == cout)
+    assert not any(isinstance(m, ResBlock) for m in UNet2D(6, 3, 8, 2).modules())
+    assert sum(isinstance(m, ResBlock) for m in UNet2D(6, 3, 8, 2, residual=True).modules()) == 5
 
 
 def test_depth_norms_and_a_soft_argmax_head():
@@ -709,6 +731,7 @@ def test_the_cache_reads_the_clean_transients_a_chunk_at_a_time_with_the_same_re
 _SHARDED_CACHE = """
 import sys
 import torch
+import torch.nn.functional as F
 import torch.distributed as dist
 from nlosnet.models import ModelGeometry, build_model
 from train.data import DatasetArrays, PreparedCache

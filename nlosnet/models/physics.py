@@ -105,7 +105,8 @@ class LCTNet(nn.Module):
     ``counts_binning = c`` (a divisor of ``time_binning``): the model sums each ``c`` bins
     first and sees nothing else (the log counts have ``T / c`` channels, the background
     window is whole sums), so it is a function of the binned transient and training can
-    draw the counts of the sums (:meth:`prepare_binned`).
+    draw the counts of the sums (:meth:`prepare_binned`). ``residual``: the U-Net's blocks
+    have shortcuts (:class:`~nlosnet.models.unet.ResBlock`).
     """
 
     family = "physics"
@@ -113,7 +114,7 @@ class LCTNet(nn.Module):
     def __init__(self, geometry: ModelGeometry, features: int = 1, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
-                 counts_binning: int = 1):
+                 counts_binning: int = 1, residual: bool = False):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
         self.binning = int(time_binning)
@@ -131,7 +132,7 @@ class LCTNet(nn.Module):
         self.encode = TemporalEncoder(geometry.n_bins // fb, base * 2)
         self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
         self.net = UNet2D((features + 1) * planes + 1 + base * 2, self.head.channels, base,
-                          levels, norm)
+                          levels, norm, residual)
         self.ev_log = evidence_gain(planes, gain) if evidence else None
 
     @property

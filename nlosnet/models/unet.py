@@ -33,19 +33,40 @@ def block(cin: int, cout: int, norm: str = "group") -> nn.Sequential:
                          nn.Conv2d(cout, cout, 3, padding=1), _norm(norm, cout), nn.SiLU())
 
 
+class ResBlock(nn.Module):
+    """:func:`block` with a shortcut (He et al., "Deep residual learning for image
+    recognition", CVPR 2016): ``SiLU(N(conv(SiLU(N(conv(x))))) + s(x))``, ``s`` the identity
+    or, where the channels change, a 1x1 convolution."""
+
+    def __init__(self, cin: int, cout: int, norm: str = "group"):
+        super().__init__()
+        if norm not in NORMS:
+            raise ValueError(f"norm: expected one of {NORMS}, got {norm!r}")
+        self.body = nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), _norm(norm, cout),
+                                  nn.SiLU(), nn.Conv2d(cout, cout, 3, padding=1),
+                                  _norm(norm, cout))
+        self.skip = nn.Identity() if cin == cout else nn.Conv2d(cin, cout, 1)
+        self.act = nn.SiLU()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.body(x) + self.skip(x))
+
+
 class UNet2D(nn.Module):
     """``(B, C_in, H, W) -> (B, C_out, H, W)``; ``levels`` poolings (H, W divisible by
-    ``2**levels``); ``norm`` as in :func:`block`."""
+    ``2**levels``); ``norm`` as in :func:`block`; ``residual``: :class:`ResBlock` instead of
+    :func:`block` at every level."""
 
     def __init__(self, cin: int, cout: int = 3, base: int = 32, levels: int = 3,
-                 norm: str = "group"):
+                 norm: str = "group", residual: bool = False):
         super().__init__()
         chs = [base * 2 ** i for i in range(levels + 1)]
-        self.down = nn.ModuleList([block(cin, chs[0], norm)] +
-                                  [block(chs[i], chs[i + 1], norm) for i in range(levels)])
+        blk = ResBlock if residual else block
+        self.down = nn.ModuleList([blk(cin, chs[0], norm)] +
+                                  [blk(chs[i], chs[i + 1], norm) for i in range(levels)])
         self.up = nn.ModuleList([nn.ConvTranspose2d(chs[i + 1], chs[i], 2, stride=2)
                                  for i in reversed(range(levels))])
-        self.merge = nn.ModuleList([block(2 * chs[i], chs[i], norm)
+        self.merge = nn.ModuleList([blk(2 * chs[i], chs[i], norm)
                                     for i in reversed(range(levels))])
         self.out = nn.Conv2d(chs[0], cout, 1)
         self.pool = nn.MaxPool2d(2)
