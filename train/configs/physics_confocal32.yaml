@@ -1,18 +1,20 @@
-# The shipped default (nlosnet/zoo/physics_confocal32): LCT of the transient on 4 cm bins ->
-# 45 depth planes (the LCT's own 2 cm depth resolution) -> 2-D U-Net (base 24, BatchNorm,
-# folded into the convolutions by onnxruntime). Sized for the 10 ms onnxruntime budget of
-# issue 6 (about 6 ms measured). Data: 12000 scenes, the default train split (1000, seed 0)
-# plus 2000 rendered with --seed 1, 3000 with --seed 2 from data_gen/configs/generic_train.yaml
-# (the default draw plus random polygons and blobs) and 6000 with --seed 3 (see
-# nlosnet/zoo/physics_confocal32.json "reproduce"); the eight symmetries of the square scan;
-# a cross-entropy on the soft-argmax depth distribution beside the masked depth RMSE. One
-# photon-budget realisation per scene is drawn once and its LCT cached (data.cache: 1, about
-# 6 min of the budget; the clean transients are read a chunk at a time, so 12000 scenes fit
-# in 24 GB), so a step runs only the learned layers: 13 of the 14 scheduled epochs fill the
-# 29-minute budget on 2 cores.
+# The shipped default (nlosnet/zoo/physics_confocal32): the transient summed over 4 bins
+# (4 cm) -> its LCT -> 45 depth planes (the LCT's own 2 cm depth resolution) -> 2-D U-Net
+# (base 24, BatchNorm folded into the convolutions by onnxruntime, residual blocks). Sized
+# for the 10 ms onnxruntime budget of issue 6 (about 7 ms measured). Data: 12000 scenes, the
+# default train split (1000, seed 0) plus 2000 rendered with --seed 1, 3000 with --seed 2
+# from data_gen/configs/generic_train.yaml (the default draw plus random polygons and blobs)
+# and 6000 with --seed 3 (see nlosnet/zoo/physics_confocal32.json "reproduce"); the eight
+# symmetries of the square scan; a cross-entropy on the soft-argmax depth distribution
+# beside the masked depth RMSE. One photon-budget realisation per scene is drawn once (the
+# counts of the 4-bin sums) and its front end cached (data.cache: 1, about 3 min of the
+# budget; the clean transients are read a chunk at a time, so 12000 scenes fit in 24 GB),
+# so a step runs only the learned layers; fit_budget shortens the cosine schedule after the
+# first epoch to the epochs that fit the 29-minute budget on 2 cores (15 on the shipped run).
 model:
   family: physics
-  options: {features: 0, planes: 45, time_binning: 4, base: 24, norm: batch}
+  options: {features: 0, planes: 45, time_binning: 4, base: 24, norm: batch, residual: true,
+            counts_binning: 4}
 data:
   train: [data/default_train.h5, data/seed1_train.h5, data/generic2_train.h5,
          data/seed3_train.h5]
@@ -22,7 +24,8 @@ data:
   flips: true
   transpose: true
   cache: 1                   # photon-budget realisations per scene, drawn once
-optim: {lr: 2.0e-3, batch_size: 16, epochs: 14, patience: 40, time_budget_min: 29}
+optim: {lr: 1.2e-3, batch_size: 16, epochs: 20, patience: 40, time_budget_min: 29,
+        fit_budget: true}
 loss: {depth: 1.0, albedo: 0.5, mask: 0.3, depth_norm: rmse, depth_ce: 0.03}
 seed: 0
 threads: 2
