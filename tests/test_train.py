@@ -731,7 +731,6 @@ def test_the_cache_reads_the_clean_transients_a_chunk_at_a_time_with_the_same_re
 _SHARDED_CACHE = """
 import sys
 import torch
-import torch.nn.functional as F
 import torch.distributed as dist
 from nlosnet.models import ModelGeometry, build_model
 from train.data import DatasetArrays, PreparedCache

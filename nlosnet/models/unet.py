@@ -40,11 +40,7 @@ class ResBlock(nn.Module):
 
     def __init__(self, cin: int, cout: int, norm: str = "group"):
         super().__init__()
-        if norm not in NORMS:
-            raise ValueError(f"norm: expected one of {NORMS}, got {norm!r}")
-        self.body = nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), _norm(norm, cout),
-                                  nn.SiLU(), nn.Conv2d(cout, cout, 3, padding=1),
-                                  _norm(norm, cout))
+        self.body = block(cin, cout, norm)[:-1]  # its last SiLU comes after the shortcut
         self.skip = nn.Identity() if cin == cout else nn.Conv2d(cin, cout, 1)
         self.act = nn.SiLU()
 
