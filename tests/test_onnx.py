@@ -149,6 +149,32 @@ def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path, residual)
         assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
 
 
+@pytest.mark.parametrize("depth_bins", [0, 6])
+def test_maps_keep_their_relative_precision_near_zero_in_onnxruntime(tmp_path, depth_bins):
+    """Albedo (and the sigmoid depth) of strongly negative logits, as a model gives on a
+    capture it sees nothing in: onnxruntime's own Sigmoid is off by ~6e-8 absolute, which is
+    all of an albedo of 1e-7; the head's written-out logistic keeps both runtimes within a
+    few float32 ulps of each other, relative to the value itself."""
+    from nlosnet.export import OPSET, _export_graph, _maps_wrapper
+    from nlosnet.models.unet import MapsHead
+
+    head = MapsHead(0.3, 0.9, depth_bins=depth_bins).eval()
+    c = head.channels
+    raw = torch.linspace(-85.0, 30.0, 16 * 16).view(1, 1, 16, 16).repeat(1, c, 1, 1)
+    path = tmp_path / "head.onnx"
+    _export_graph(_maps_wrapper(head), raw, path, OPSET)  # as the models are exported
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {"transient": raw.numpy()})
+    with torch.no_grad():
+        ref = head(raw).numpy()
+    exact = torch.sigmoid(raw[:, c - 2].double()).numpy()  # the albedo channel's logits
+    for albedo in (ref[:, 1], got[1]):
+        rel = np.abs(albedo - exact) / exact
+        assert rel.max() <= 1e-5, rel.max()
+    assert np.abs(got[0] - ref[:, 0]).max() <= 1e-6
+    assert got[0].min() >= 0.3  # the sigmoid depth never falls below z_min
+
+
 def test_export_fails_naming_the_operator_and_writes_nothing(tmp_path, monkeypatch):
     """An LCT layer left in its FFT form cannot go through the TorchScript exporter: the
     error names the operator, and neither the .onnx nor its sidecar is left behind."""

@@ -172,6 +172,24 @@ def test_residual_blocks_add_their_shortcut():
     assert sum(isinstance(m, ResBlock) for m in UNet2D(6, 3, 8, 2, residual=True).modules()) == 5
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_heads_logistic_matches_torch_and_has_finite_gradients(dtype):
+    from nlosnet.models.unet import sigmoid
+
+    lo = -87.0 if dtype == torch.float32 else -700.0  # where exp underflows to 0
+    x = torch.linspace(lo, 60.0, 20001, dtype=dtype)
+    ref = torch.sigmoid(x.double())
+    tol = 1e-6 if dtype == torch.float32 else 1e-14
+    assert ((sigmoid(x).double() - ref).abs() / ref).max() <= tol
+    x = torch.tensor([-1e4, -100.0, -1.0, 0.0, 2.0, 1e4], dtype=dtype, requires_grad=True)
+    sigmoid(x).sum().backward()
+    assert torch.isfinite(x.grad).all()
+    assert torch.allclose(x.grad, torch.sigmoid(x) * torch.sigmoid(-x))
+    if dtype == torch.float64:
+        assert torch.autograd.gradcheck(sigmoid, (torch.randn(12, dtype=dtype,
+                                                              requires_grad=True) * 5,))
+
+
 def test_depth_norms_and_a_soft_argmax_head():
     from nlosnet.models.unet import MapsHead
     from train.loop import losses

@@ -78,6 +78,23 @@ class UNet2D(nn.Module):
         return self.out(x)
 
 
+def sigmoid(x: torch.Tensor) -> torch.Tensor:
+    """The logistic function written out so that it keeps its relative precision near 0.
+
+    ``x``: any shape. ONNX Runtime's ``Sigmoid`` kernel has an absolute error of about 6e-8
+    (it goes through a tanh-like rational approximation), so an output of 1e-6 comes back
+    with a few percent of error and outputs under 6e-8 as 0; ``torch.sigmoid`` is exact to
+    a few ulps. Written as ``e / (1 + e)`` with ``e = exp(x)`` on the negative side and
+    ``1 / (1 + e)`` with ``e = exp(-x)`` on the other, both runtimes agree to a few ulps
+    everywhere, and nothing overflows (``e <= 1``), so the gradient stays finite for any
+    ``x``. (Not ``exp(-|x|)``: the gradient of ``|x|`` is 0 at 0, which would zero the
+    gradient of a logit that is exactly 0.)
+    """
+    pos = x >= 0
+    e = torch.exp(torch.where(pos, -x, x))
+    return torch.where(pos, 1.0, e) / (1.0 + e)
+
+
 class MapsHead(nn.Module):
     """Raw ``(B, 2 + D, H, W)`` -> depth in ``[z_min, z_max]``, albedo in [0, 1], mask logit.
 
@@ -115,8 +132,8 @@ class MapsHead(nn.Module):
             e = torch.exp(logit - logit.amax(1, keepdim=True))
             depth = (e * self.z).sum(1, keepdim=True) / e.sum(1, keepdim=True)
         else:
-            depth = self.z_min + (self.z_max - self.z_min) * torch.sigmoid(raw[:, 0:1])
-        albedo = torch.sigmoid(raw[:, d:d + 1])
+            depth = self.z_min + (self.z_max - self.z_min) * sigmoid(raw[:, 0:1])
+        albedo = sigmoid(raw[:, d:d + 1])
         return torch.cat([depth, albedo, raw[:, d + 1:d + 2]], 1)
 
 
