@@ -825,6 +825,40 @@ def test_training_from_the_cache_learns_resumes_exactly_and_refuses_other_models
         load(None, [f"data.train={data[0]}", f"data.val={data[1]}", "data.cache=-1"])
 
 
+def test_channels_last_training_matches_the_default_layout_and_resumes_exactly(data,
+                                                                             tmp_path):
+    from train.loop import train
+
+    def losses_of(run):
+        lines = (tmp_path / run / "metrics.csv").read_text().strip().splitlines()[1:]
+        return np.array([[float(v) for v in r.split(",")[1:3]] for r in lines])
+
+    cfg = _physics_cfg(data, cache=1)
+    cfg["optim"]["epochs"] = 2
+    nhwc = {**cfg, "optim": {**cfg["optim"], "channels_last": True}}
+    train(cfg, tmp_path / "nchw", progress=False)
+    train(nhwc, tmp_path / "nhwc", progress=False)
+    # the same training up to float32 rounding (oneDNN's kernels differ by layout)
+    np.testing.assert_allclose(losses_of("nhwc"), losses_of("nchw"), rtol=1e-3)
+    short = {**nhwc, "optim": {**nhwc["optim"], "time_budget_min": 1e-9}}
+    train(short, tmp_path / "cut", progress=False)
+    train(nhwc, tmp_path / "cut", resume=True, progress=False)
+    a = torch.load(tmp_path / "nhwc" / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    convs = [v for v in a.values() if v.dim() == 4 and v.shape[-1] > 1]
+    assert convs and all(v.is_contiguous(memory_format=torch.channels_last) and
+                         not v.is_contiguous() for v in convs)
+    from nlosnet.models import build_model
+    from train.data import DatasetArrays
+    from train.loop import geometry_of
+
+    model = build_model("physics", geometry_of(DatasetArrays(data[1])), **FIXED)
+    model.load_state_dict(a)  # a checkpoint in NHWC loads into a default-layout model
+    assert all(p.is_contiguous() for p in model.parameters())
+
+
 @pytest.mark.parametrize("family", sorted(MODELS))
 def test_a_capture_without_counts_shows_no_object(family, data):
     from train.data import DatasetArrays

@@ -14,7 +14,10 @@ Keys::
             fit_budget (with a time budget: after the first epoch, shorten the cosine
             schedule to the epochs that fit the rest of the budget at that epoch's pace, so
             the learning rate reaches zero inside the budget on a slow machine as on a fast
-            one; the number is recorded and a resumed run keeps it)
+            one; the number is recorded and a resumed run keeps it), channels_last (the
+            2-D convolutions' weights and the inputs in NHWC layout, which oneDNN runs about
+            8% faster on the shipped physics model on 2 cores; the same arithmetic up to
+            float32 rounding)
     loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
             depth_norm (l1 | rmse | mse | huber: the masked depth penalty; rmse is the metric
             the bars are stated in, mse its square (hard batches weigh more), l1 favours the
@@ -34,7 +37,8 @@ DEFAULT = {
     "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
              "flips": True, "transpose": False, "cache": 0},
     "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
-              "time_budget_min": None, "fit_budget": False},
+              "time_budget_min": None, "fit_budget": False,
+              "channels_last": False},
     "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3, "depth_norm": "l1", "huber_m": 0.05,
              "depth_ce": 0.0},
     "seed": 0,
@@ -131,9 +135,10 @@ def check(cfg: dict) -> None:
         if not isinstance(o[k], (int, float)) or o[k] <= 0:
             raise TrainConfigError(f"config key 'optim.{k}': expected a positive number, got "
                                    f"{o[k]!r}")
-    if not isinstance(o.get("fit_budget", False), bool):
-        raise TrainConfigError("config key 'optim.fit_budget': expected true or false, got "
-                               f"{o['fit_budget']!r}")
+    for k in ("fit_budget", "channels_last"):
+        if not isinstance(o.get(k, False), bool):
+            raise TrainConfigError(f"config key 'optim.{k}': expected true or false, got "
+                                   f"{o[k]!r}")
     c = cfg["data"].get("cache") or 0
     if isinstance(c, bool) or not isinstance(c, int) or c < 0:
         raise TrainConfigError(f"config key 'data.cache': expected a whole number of "

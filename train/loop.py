@@ -268,6 +268,9 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
     va_data = DatasetArrays(cfg["data"]["val"])
     geom = geometry_of(tr_data)
     model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
+    nhwc = bool(cfg["optim"].get("channels_last"))
+    if nhwc:  # 4-D weights only (Conv3d's stay as they are); before Adam makes its state
+        model.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["optim"]["lr"]),
                            weight_decay=float(cfg["optim"]["weight_decay"]))
     epochs = int(cfg["optim"]["epochs"])
@@ -315,6 +318,8 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
         total, count = 0.0, 0
         for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world,
                                     cache=cache):
+            if nhwc and tau.dim() == 4:
+                tau = tau.contiguous(memory_format=torch.channels_last)
             pred = net(tau)
             loss = losses(pred, d, a, m, cfg["loss"],
                           *((head.logits, head.z) if head is not None else ()))
