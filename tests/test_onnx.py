@@ -126,6 +126,24 @@ def test_export_matches_torch_in_onnxruntime(exported, family):
             assert _rel_diff(ref[:, i], got[i]) <= PARITY, (what, name)
 
 
+@pytest.mark.parametrize("family,views", [("physics", 2), ("physics", 8), ("unet", 4)])
+def test_a_model_averaging_views_exports_with_parity(tmp_path, family, views):
+    """``views``: the turned copies, their batch and the turning back are in the graph."""
+    model = _checkpoint(tmp_path / "v.pt", family, options={**TINY[family], "views": views})
+    proc = _run_cli("export", tmp_path / "v.pt", "--out", tmp_path / "v.onnx")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    sess = ort.InferenceSession(str(tmp_path / "v.onnx"), providers=["CPUExecutionProvider"])
+    x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(3)]))
+    with torch.no_grad():
+        ref = model(x).numpy()
+        one = build_model(family, GEOM, **TINY[family]).eval()
+        one.load_state_dict(model.state_dict())
+        assert not np.allclose(one(x).numpy()[:, 2], ref[:, 2], atol=1e-4)  # views matter
+    got = sess.run(None, {"transient": x.numpy()})
+    for i in range(3):
+        assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
+
+
 @pytest.mark.parametrize("residual", [False, True])
 def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path, residual):
     """``counts_binning``: the sums are taken inside the graph, which matches torch (also

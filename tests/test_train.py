@@ -190,6 +190,50 @@ def test_the_heads_logistic_matches_torch_and_has_finite_gradients(dtype):
                                                               requires_grad=True) * 5,))
 
 
+def test_the_mean_over_all_eight_views_is_equivariant_for_any_map():
+    from nlosnet.models.unet import SYMMETRIES, _view, symmetric_mean
+
+    torch.manual_seed(0)
+    conv = torch.nn.Conv2d(3, 2, 3, padding=1)  # an arbitrary, asymmetric map
+    x = torch.randn(2, 3, 6, 6)
+    with torch.no_grad():
+        assert torch.equal(symmetric_mean(conv, [x], 1), conv(x))
+        mean8 = symmetric_mean(conv, [x], 8)
+        assert not torch.allclose(mean8, conv(x), atol=1e-3)
+        for sym in SYMMETRIES:
+            torch.testing.assert_close(symmetric_mean(conv, [_view(x, sym)], 8),
+                                       _view(mean8, sym), rtol=1e-5, atol=1e-6)
+        # a map that commutes with every symmetry is its own mean
+        torch.testing.assert_close(symmetric_mean(torch.tanh, [x], 4), torch.tanh(x))
+    for bad in (3, 0, True, 2.5):
+        with pytest.raises(ValueError, match="views"):
+            symmetric_mean(conv, [x], bad)
+    with pytest.raises(ValueError, match="square"):
+        symmetric_mean(conv, [torch.randn(1, 3, 4, 6)], 2)
+
+
+@pytest.mark.parametrize("family", sorted(MODELS))
+def test_views_average_the_models_maps_in_eval_mode_only(family, data):
+    from nlosnet.models.unet import SYMMETRIES, _unview, _view
+    from train.data import DatasetArrays
+    from train.loop import geometry_of
+
+    geom = geometry_of(DatasetArrays(data[1]))
+    torch.manual_seed(0)
+    one = build_model(family, geom, **TINY[family]).eval()
+    four = build_model(family, geom, **TINY[family], views=4)
+    four.load_state_dict(one.state_dict())
+    tau = torch.poisson(torch.full((2, geom.n_bins, geom.n_points, geom.n_points), 0.5))
+    with torch.no_grad():
+        four.train()  # training runs one view (BatchNorm aside: tiny models have none)
+        torch.testing.assert_close(four(tau), one.train()(tau))
+        one.eval(), four.eval()
+        ref = torch.stack([_unview(one(_view(tau, s)), s) for s in SYMMETRIES[:4]]).mean(0)
+        torch.testing.assert_close(four(tau), ref, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="views"):
+        build_model(family, geom, **TINY[family], views=3)
+
+
 def test_depth_norms_and_a_soft_argmax_head():
     from nlosnet.models.unet import MapsHead
     from train.loop import losses
@@ -857,6 +901,29 @@ def test_channels_last_training_matches_the_default_layout_and_resumes_exactly(d
     model = build_model("physics", geometry_of(DatasetArrays(data[1])), **FIXED)
     model.load_state_dict(a)  # a checkpoint in NHWC loads into a default-layout model
     assert all(p.is_contiguous() for p in model.parameters())
+
+
+def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    from nlosnet.models import load_checkpoint
+    from train import ship as shipping
+    from train.loop import train
+
+    cfg = _physics_cfg(data)
+    cfg["optim"]["epochs"] = 1
+    train(cfg, tmp_path / "run", progress=False)
+    monkeypatch.setattr(shipping, "ZOO", tmp_path / "zoo")
+    path = shipping.ship(tmp_path / "run", "tiny", "by a test", views=4)
+    model = load_checkpoint(path)
+    assert model.views == 4
+    card = json.loads((tmp_path / "zoo" / "tiny.json").read_text())
+    assert card["config"]["model"]["options"]["views"] == 4
+    assert "views" not in card["trained"]["options"]  # the run's own options
+    ref = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert ref.views == 1
+    torch.testing.assert_close(model.state_dict(), ref.state_dict(), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="views"):
+        shipping.ship(tmp_path / "run", "tiny", "by a test", views=3)
 
 
 @pytest.mark.parametrize("family", sorted(MODELS))

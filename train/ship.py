@@ -23,17 +23,26 @@ ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 
 def ship(run, name: str, reproduce: str, test_table: str | None = None,
-         onnx: bool = False) -> Path:
+         onnx: bool = False, views: int | None = None) -> Path:
+    """``views``: ship the model averaging its maps over that many symmetries of the scan
+    (``model.options.views``, set in the shipped config; the weights are the run's). The
+    card's ``config`` is the shipped one and ``trained.options`` the run's own."""
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
+    if views is not None:
+        from nlosnet.models.unet import check_views
+
+        cfg = json.loads(ck["config"])
+        cfg["model"].setdefault("options", {})["views"] = check_views(views)
+        slim["config"] = json.dumps(cfg)
     ZOO.mkdir(parents=True, exist_ok=True)
     save_torch(ZOO / f"{name}.pt", slim)
     side = json.loads((run / "best.json").read_text())
     with open(run / "metrics.csv") as fh:
         curve = list(csv.DictReader(fh))
     card = {"name": name, "family": side["family"], "geometry": side["geometry"],
-            "config": json.loads(ck["config"]), "trained": side, "curve": curve,
+            "config": json.loads(slim["config"]), "trained": side, "curve": curve,
             "reproduce": reproduce, "test_table": test_table,
             "parameters": int(sum(v.numel() for v in ck["model"].values()))}
     _atomic_bytes(ZOO / f"{name}.json", json.dumps(card, indent=1).encode())
@@ -75,9 +84,12 @@ def main() -> int:
     ap.add_argument("--reproduce", required=True, help="the commands that made the run")
     ap.add_argument("--test-table", help="a file with the held-out table to embed")
     ap.add_argument("--onnx", action="store_true", help="also export NAME.onnx (+ .json)")
+    ap.add_argument("--views", type=int, choices=[1, 2, 4, 8],
+                    help="average the maps over this many symmetries of the scan at "
+                         "inference (model.options.views; default: the run's)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
-    print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx))
+    print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx, views=args.views))
     return 0
 
 

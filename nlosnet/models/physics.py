@@ -40,9 +40,11 @@ from nlosnet.models.unet import (
     TemporalEncoder,
     UNet2D,
     add_evidence,
+    check_views,
     evidence_gain,
     no_object_without_counts,
     point_profiles,
+    symmetric_mean,
 )
 
 
@@ -106,7 +108,10 @@ class LCTNet(nn.Module):
     first and sees nothing else (the log counts have ``T / c`` channels, the background
     window is whole sums), so it is a function of the binned transient and training can
     draw the counts of the sums (:meth:`prepare_binned`). ``residual``: the U-Net's blocks
-    have shortcuts (:class:`~nlosnet.models.unet.ResBlock`).
+    have shortcuts (:class:`~nlosnet.models.unet.ResBlock`). ``views`` (1, 2, 4 or 8): in
+    eval mode, the maps are the mean over that many symmetries of the scan
+    (:func:`~nlosnet.models.unet.symmetric_mean`; the LCT runs once, the learned layers on
+    every view); training always runs one view.
     """
 
     family = "physics"
@@ -114,9 +119,10 @@ class LCTNet(nn.Module):
     def __init__(self, geometry: ModelGeometry, features: int = 1, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
-                 counts_binning: int = 1, residual: bool = False):
+                 counts_binning: int = 1, residual: bool = False, views: int = 1):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
+        self.views = check_views(views)
         self.binning = int(time_binning)
         self.front_binning = int(counts_binning)
         fb = self.front_binning
@@ -176,6 +182,10 @@ class LCTNet(nn.Module):
         return self._learned(profile, bright, x, [])
 
     def _learned(self, profile, bright, x, extra: list) -> torch.Tensor:
+        return symmetric_mean(self._maps, [profile, bright, x, *extra],
+                              1 if self.training else self.views)
+
+    def _maps(self, profile, bright, x, *extra) -> torch.Tensor:
         raw = self.net(torch.cat([profile, bright, *extra, self.encode(x)], 1))
         return no_object_without_counts(self.head(add_evidence(raw, profile, self.ev_log)), x)
 
@@ -202,16 +212,18 @@ class UnrolledLCT(nn.Module):
     brightness and the transient's per-point features, with depth a soft argmax over the
     planes (and, with ``evidence``, the profiles added to the plane logits with learned
     gains, as in :class:`LCTNet`).
-    ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``.
+    ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``. ``views``: in eval mode, the U-Net's maps
+    averaged over that many symmetries of the scan (as in :class:`LCTNet`).
     """
 
     family = "unrolled"
 
     def __init__(self, geometry: ModelGeometry, iterations: int = 3, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
-                 evidence: bool = True, gain: float = 5.0):
+                 evidence: bool = True, gain: float = 5.0, views: int = 1):
         super().__init__()
         self.geometry = geometry
+        self.views = check_views(views)
         self.binning = int(time_binning)
         self.k_bg = early_bins(geometry)
         self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
@@ -253,6 +265,10 @@ class UnrolledLCT(nn.Module):
             x = x - (eta / self.lipschitz) * self.lct.A_adjoint(self.lct.A(x) - y)
             x = x + reg(x)
         profile, bright = point_profiles(x)
+        return symmetric_mean(self._maps, [profile, bright, x_log],
+                              1 if self.training else self.views)
+
+    def _maps(self, profile, bright, x_log) -> torch.Tensor:
         raw = self.net(torch.cat([profile, bright, self.encode(x_log)], 1))
         return no_object_without_counts(self.head(add_evidence(raw, profile, self.ev_log)),
                                         x_log)

@@ -137,6 +137,60 @@ class MapsHead(nn.Module):
         return torch.cat([depth, albedo, raw[:, d + 1:d + 2]], 1)
 
 
+# The symmetries of a square scan as (flip rows, flip columns, swap the axes), in an order
+# whose first 1, 2, 4 and 8 entries are subgroups: {identity}, {identity, transpose},
+# {those and the half turn and anti-transpose}, all eight.
+SYMMETRIES = ((False, False, False), (False, False, True), (True, True, False),
+              (True, True, True), (True, False, False), (False, True, False),
+              (True, False, True), (False, True, True))
+VIEWS = (1, 2, 4, 8)
+
+
+def check_views(views) -> int:
+    """``views`` as an int, or a ValueError naming the option and the allowed values."""
+    if isinstance(views, bool) or views not in VIEWS:
+        raise ValueError(f"views: expected one of {list(VIEWS)} (symmetries of the square "
+                         f"scan averaged at inference), got {views!r}")
+    return int(views)
+
+
+def _view(t: torch.Tensor, sym) -> torch.Tensor:
+    fr, fc, tr = sym
+    dims = [d for d, f in ((-2, fr), (-1, fc)) if f]
+    t = t.flip(dims) if dims else t
+    return t.transpose(-2, -1) if tr else t
+
+
+def _unview(t: torch.Tensor, sym) -> torch.Tensor:
+    fr, fc, tr = sym
+    t = t.transpose(-2, -1) if tr else t
+    dims = [d for d, f in ((-2, fr), (-1, fc)) if f]
+    return t.flip(dims) if dims else t
+
+
+def symmetric_mean(fn, inputs: list[torch.Tensor], views: int) -> torch.Tensor:
+    """Test-time symmetrisation: the mean of ``fn``'s maps over ``views`` symmetries of the
+    square scan (:data:`SYMMETRIES`), each input turned and each output turned back.
+
+    ``inputs``: tensors ``(B, ..., H, W)`` with ``H == W``; ``fn(*inputs) -> (B, C, H, W)``.
+    The views run as one batch of ``views * B``. A model trained with the flips and swaps of
+    the scan as augmentation (``data.flips``, ``data.transpose``) answers each view a little
+    differently, and the mean is an ensemble of those answers at the cost of running ``fn``
+    on ``views`` times the batch (for the LCT models: the learned layers only, the LCT once).
+    With ``views = 1`` it is ``fn(*inputs)``.
+    """
+    views = check_views(views)
+    if views == 1:
+        return fn(*inputs)
+    h, w = inputs[0].shape[-2:]
+    if h != w:
+        raise ValueError(f"views = {views}: needs a square scan, got {h} x {w} points")
+    syms = SYMMETRIES[:views]
+    b = inputs[0].shape[0]
+    out = fn(*[torch.cat([_view(t, s) for s in syms]) for t in inputs])
+    return torch.stack([_unview(out[i * b:(i + 1) * b], s) for i, s in enumerate(syms)]).mean(0)
+
+
 def point_profiles(vol: torch.Tensor, floor: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
     """Each scan point's depth profile scaled to a unit peak, and its log peak brightness.
 
@@ -247,18 +301,22 @@ class TransientUNet(nn.Module):
     ``gain``), the point's normalised counts at the slab's own round-trip time ``2 z / c``
     scaled to a unit peak over the slabs (the direct return of a surface parallel to the
     wall; :func:`add_evidence`). Each point's background per bin, measured on the bins before
-    the hidden volume can answer, is subtracted first.
+    the hidden volume can answer, is subtracted first. ``views`` (1, 2, 4 or 8): in eval
+    mode, the maps are the mean over that many symmetries of the scan
+    (:func:`symmetric_mean`); training always runs one view.
     """
 
     family = "unet"
 
     def __init__(self, geometry: ModelGeometry, base: int = 16, levels: int = 3,
                  encoder: str = "linear", width: int = 8, falloff: bool = False,
-                 depth_bins: int = 0, evidence: bool = False, gain: float = 5.0):
+                 depth_bins: int = 0, evidence: bool = False, gain: float = 5.0,
+                 views: int = 1):
         super().__init__()
         if evidence and not depth_bins:
             raise ValueError("evidence: needs depth_bins > 0")
         self.geometry = geometry
+        self.views = check_views(views)
         self.falloff = bool(falloff)
         t = geometry.n_bins * (2 if falloff else 1)
         if falloff:  # (t / t_max)^4 at bin centres: undoes the confocal 1/r^4 of far returns
@@ -298,7 +356,11 @@ class TransientUNet(nn.Module):
 
     def forward_prepared(self, xin: torch.Tensor) -> torch.Tensor:
         """The learned part on :meth:`prepare`'s output; ``forward(tau) ==
-        forward_prepared(prepare(tau))``."""
+        forward_prepared(prepare(tau))``. In eval mode, the mean over ``views`` symmetries
+        of the scan (:func:`symmetric_mean`)."""
+        return symmetric_mean(self._maps, [xin], 1 if self.training else self.views)
+
+    def _maps(self, xin: torch.Tensor) -> torch.Tensor:
         raw = self.net(self.squeeze(xin))
         if self.evidence:
             x = xin[:, :self.geometry.n_bins]

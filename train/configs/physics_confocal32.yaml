@@ -1,7 +1,9 @@
 # The shipped default (nlosnet/zoo/physics_confocal32): the transient summed over 4 bins
 # (4 cm) -> its LCT -> 45 depth planes (the LCT's own 2 cm depth resolution) -> 2-D U-Net
-# (base 24, BatchNorm folded into the convolutions by onnxruntime, residual blocks). Sized
-# for the 10 ms onnxruntime budget of issue 6 (about 7 ms measured). Data: 12000 scenes, the
+# (base 16, BatchNorm folded into the convolutions by onnxruntime, residual blocks), shipped
+# with views: 4 (python -m train.ship ... --views 4: the maps are the mean over 4
+# symmetries of the scan, the U-Net run on each; about 8 ms in onnxruntime at batch 1, the
+# 10 ms budget of issue 6). Data: 12000 scenes, the
 # default train split (1000, seed 0) plus 2000 rendered with --seed 1, 3000 with --seed 2
 # from data_gen/configs/generic_train.yaml (the default draw plus random polygons and blobs)
 # and 6000 with --seed 3 (see nlosnet/zoo/physics_confocal32.json "reproduce"); the eight
@@ -9,11 +11,12 @@
 # beside the masked depth RMSE. One photon-budget realisation per scene is drawn once (the
 # counts of the 4-bin sums) and its front end cached (data.cache: 1, about 3 min of the
 # budget; the clean transients are read a chunk at a time, so 12000 scenes fit in 24 GB),
-# so a step runs only the learned layers; fit_budget shortens the cosine schedule after the
-# first epoch to the epochs that fit the 29-minute budget on 2 cores (15 on the shipped run).
+# so a step runs only the learned layers (NHWC: optim.channels_last); fit_budget shortens
+# the cosine schedule after the first epoch to the epochs that fit the 30-minute budget on 2
+# cores (at most the 20 of optim.epochs: all 20 fit on the shipped run, 27 min in all).
 model:
   family: physics
-  options: {features: 0, planes: 45, time_binning: 4, base: 24, norm: batch, residual: true,
+  options: {features: 0, planes: 45, time_binning: 4, base: 16, norm: batch, residual: true,
             counts_binning: 4}
 data:
   train: [data/default_train.h5, data/seed1_train.h5, data/generic2_train.h5,
@@ -24,8 +27,8 @@ data:
   flips: true
   transpose: true
   cache: 1                   # photon-budget realisations per scene, drawn once
-optim: {lr: 1.2e-3, batch_size: 16, epochs: 20, patience: 40, time_budget_min: 29,
-        fit_budget: true}
+optim: {lr: 1.2e-3, batch_size: 16, epochs: 20, patience: 40, time_budget_min: 30,
+        fit_budget: true, channels_last: true}
 loss: {depth: 1.0, albedo: 0.5, mask: 0.3, depth_norm: rmse, depth_ce: 0.03}
 seed: 0
 threads: 2
