@@ -82,6 +82,23 @@ def _cfg(data, family="unet", **optim):
     return load(None, over)
 
 
+def _interrupt_and_resume(cfg, tmp_path, full: str):
+    """Train ``cfg`` in ``tmp_path / "cut"``, "interrupted" after epoch 1 (as a kill after that
+    checkpoint would), then resumed: its last weights must equal those of the uninterrupted
+    run in ``tmp_path / full`` exactly."""
+    from train.loop import train
+
+    short = {**cfg, "optim": {**cfg["optim"], "time_budget_min": 1e-9}}
+    train(short, tmp_path / "cut", progress=False)
+    assert json.loads((tmp_path / "cut" / "last.json").read_text())["epoch"] == 1
+    train(cfg, tmp_path / "cut", resume=True, progress=False)
+    a = torch.load(tmp_path / full / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    return a
+
+
 def _assert_steps_lower_the_loss(model, pred, tau, d, a, m, cfg, steps=3):
     """A few Adam steps on one batch lower the loss below that of ``pred``."""
     from train.loop import losses
@@ -191,7 +208,7 @@ def test_the_heads_logistic_matches_torch_and_has_finite_gradients(dtype):
 
 
 def test_the_mean_over_all_eight_views_is_equivariant_for_any_map():
-    from nlosnet.models.unet import SYMMETRIES, _view, symmetric_mean
+    from nlosnet.models.unet import SYMMETRIES, apply_symmetry, symmetric_mean
 
     torch.manual_seed(0)
     conv = torch.nn.Conv2d(3, 2, 3, padding=1)  # an arbitrary, asymmetric map
@@ -201,8 +218,8 @@ def test_the_mean_over_all_eight_views_is_equivariant_for_any_map():
         mean8 = symmetric_mean(conv, [x], 8)
         assert not torch.allclose(mean8, conv(x), atol=1e-3)
         for sym in SYMMETRIES:
-            torch.testing.assert_close(symmetric_mean(conv, [_view(x, sym)], 8),
-                                       _view(mean8, sym), rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(symmetric_mean(conv, [apply_symmetry(x, *sym)], 8),
+                                       apply_symmetry(mean8, *sym), rtol=1e-5, atol=1e-6)
         # a map that commutes with every symmetry is its own mean
         torch.testing.assert_close(symmetric_mean(torch.tanh, [x], 4), torch.tanh(x))
     for bad in (3, 0, True, 2.5):
@@ -214,7 +231,7 @@ def test_the_mean_over_all_eight_views_is_equivariant_for_any_map():
 
 @pytest.mark.parametrize("family", sorted(MODELS))
 def test_views_average_the_models_maps_in_eval_mode_only(family, data):
-    from nlosnet.models.unet import SYMMETRIES, _unview, _view
+    from nlosnet.models.unet import SYMMETRIES, apply_symmetry, undo_symmetry
     from train.data import DatasetArrays
     from train.loop import geometry_of
 
@@ -228,7 +245,8 @@ def test_views_average_the_models_maps_in_eval_mode_only(family, data):
         four.train()  # training runs one view (BatchNorm aside: tiny models have none)
         torch.testing.assert_close(four(tau), one.train()(tau))
         one.eval(), four.eval()
-        ref = torch.stack([_unview(one(_view(tau, s)), s) for s in SYMMETRIES[:4]]).mean(0)
+        ref = torch.stack([undo_symmetry(one(apply_symmetry(tau, *s)), *s)
+                           for s in SYMMETRIES[:4]]).mean(0)
         torch.testing.assert_close(four(tau), ref, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="views"):
         build_model(family, geom, **TINY[family], views=3)
@@ -300,15 +318,7 @@ def test_resume_after_an_interruption_gives_the_same_weights(data, tmp_path):
 
     cfg = _cfg(data, epochs=3)
     train(cfg, tmp_path / "full", progress=False)
-    # the "interrupted" run stops after epoch 1 (as a kill after that checkpoint would)
-    short = {**cfg, "optim": {**cfg["optim"], "epochs": 3, "time_budget_min": 1e-9}}
-    train(short, tmp_path / "cut", progress=False)
-    assert json.loads((tmp_path / "cut" / "last.json").read_text())["epoch"] == 1
-    train(cfg, tmp_path / "cut", resume=True, progress=False)
-    a = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["model"]
-    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    _interrupt_and_resume(cfg, tmp_path, "full")
     rows = (tmp_path / "cut" / "metrics.csv").read_text().strip().splitlines()
     assert len(rows) == 4 and rows[0].startswith("epoch,train_loss,val_loss")
     side = json.loads((tmp_path / "full" / "best.json").read_text())
@@ -854,13 +864,7 @@ def test_training_from_the_cache_learns_resumes_exactly_and_refuses_other_models
             (tmp_path / "full" / "metrics.csv").read_text().strip().splitlines()[1:]]
     assert float(rows[-1][1]) < float(rows[0][1])  # the training loss falls
     assert np.isfinite(best["val_depth_rmse_m"])
-    short = {**cfg, "optim": {**cfg["optim"], "time_budget_min": 1e-9}}
-    train(short, tmp_path / "cut", progress=False)
-    train(cfg, tmp_path / "cut", resume=True, progress=False)
-    a = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["model"]
-    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    _interrupt_and_resume(cfg, tmp_path, "full")
     unrolled = _cfg(data, family="unrolled")
     with pytest.raises(TrainConfigError, match="'data.cache'"):
         train(unrolled | {"data": {**unrolled["data"], "cache": 2}}, tmp_path / "unrolled",
@@ -884,13 +888,7 @@ def test_channels_last_training_matches_the_default_layout_and_resumes_exactly(d
     train(nhwc, tmp_path / "nhwc", progress=False)
     # the same training up to float32 rounding (oneDNN's kernels differ by layout)
     np.testing.assert_allclose(losses_of("nhwc"), losses_of("nchw"), rtol=1e-3)
-    short = {**nhwc, "optim": {**nhwc["optim"], "time_budget_min": 1e-9}}
-    train(short, tmp_path / "cut", progress=False)
-    train(nhwc, tmp_path / "cut", resume=True, progress=False)
-    a = torch.load(tmp_path / "nhwc" / "last.pt", weights_only=True)["model"]
-    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["model"]
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    a = _interrupt_and_resume(nhwc, tmp_path, "nhwc")
     convs = [v for v in a.values() if v.dim() == 4 and v.shape[-1] > 1]
     assert convs and all(v.is_contiguous(memory_format=torch.channels_last) and
                          not v.is_contiguous() for v in convs)

@@ -32,6 +32,7 @@ import torch
 
 from baselines.filters import JITTER_FWHM_M, temporal_jitter
 from nlosnet.models.normalise import bin_sum
+from nlosnet.models.unet import apply_symmetry
 
 
 class DatasetArrays:
@@ -314,10 +315,7 @@ class PreparedCache:
         """
         out = torch.empty((len(idx), *self.inputs.shape[2:]), dtype=torch.float32)
         for q, (rq, iq) in enumerate(zip(r.tolist(), idx.tolist(), strict=True)):
-            v = self.inputs[rq, iq]
-            if dims:
-                v = v.flip(list(dims))
-            out[q].copy_(v.transpose(-1, -2) if swap else v)
+            out[q].copy_(apply_symmetry(self.inputs[rq, iq], dims, swap))
         return out
 
 
@@ -337,12 +335,8 @@ def _symmetry(gen: torch.Generator, cfg: dict, shape) -> tuple[list[int], bool]:
 
 def _apply_symmetry(xs, dims: list[int], swap: bool):
     """Each of ``xs`` flipped along ``dims`` and then, with ``swap``, its last two axes
-    swapped (views)."""
-    if dims:
-        xs = [x.flip(dims) for x in xs]
-    if swap:
-        xs = [x.transpose(-1, -2) for x in xs]
-    return tuple(xs)
+    swapped (:func:`nlosnet.models.unet.apply_symmetry`)."""
+    return tuple(apply_symmetry(x, dims, swap) for x in xs)
 
 
 def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: int = 0,

@@ -318,7 +318,7 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
         total, count = 0.0, 0
         for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world,
                                     cache=cache):
-            if nhwc and tau.dim() == 4:
+            if nhwc:  # batches are (B, C, H, W)
                 tau = tau.contiguous(memory_format=torch.channels_last)
             pred = net(tau)
             loss = losses(pred, d, a, m, cfg["loss"],

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from nlosnet.models.unet import VIEWS, check_views
 from train.loop import _atomic_bytes, save_torch
 
 ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
@@ -31,8 +32,6 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
     if views is not None:
-        from nlosnet.models.unet import check_views
-
         cfg = json.loads(ck["config"])
         cfg["model"].setdefault("options", {})["views"] = check_views(views)
         slim["config"] = json.dumps(cfg)
@@ -84,7 +83,7 @@ def main() -> int:
     ap.add_argument("--reproduce", required=True, help="the commands that made the run")
     ap.add_argument("--test-table", help="a file with the held-out table to embed")
     ap.add_argument("--onnx", action="store_true", help="also export NAME.onnx (+ .json)")
-    ap.add_argument("--views", type=int, choices=[1, 2, 4, 8],
+    ap.add_argument("--views", type=int, choices=VIEWS,
                     help="average the maps over this many symmetries of the scan at "
                          "inference (model.options.views; default: the run's)")
     args = ap.parse_args()

@@ -137,12 +137,11 @@ class MapsHead(nn.Module):
         return torch.cat([depth, albedo, raw[:, d + 1:d + 2]], 1)
 
 
-# The symmetries of a square scan as (flip rows, flip columns, swap the axes), in an order
-# whose first 1, 2, 4 and 8 entries are subgroups: {identity}, {identity, transpose},
-# {those and the half turn and anti-transpose}, all eight.
-SYMMETRIES = ((False, False, False), (False, False, True), (True, True, False),
-              (True, True, True), (True, False, False), (False, True, False),
-              (True, False, True), (False, True, True))
+# The symmetries of a square scan as (axes to flip, swap the axes after), in an order whose
+# first 1, 2, 4 and 8 entries are subgroups: {identity}, {identity, transpose}, {those and
+# the half turn and anti-transpose}, all eight.
+SYMMETRIES = (((), False), ((), True), ((-2, -1), False), ((-2, -1), True), ((-2,), False),
+              ((-1,), False), ((-2,), True), ((-1,), True))
 VIEWS = (1, 2, 4, 8)
 
 
@@ -154,18 +153,18 @@ def check_views(views) -> int:
     return int(views)
 
 
-def _view(t: torch.Tensor, sym) -> torch.Tensor:
-    fr, fc, tr = sym
-    dims = [d for d, f in ((-2, fr), (-1, fc)) if f]
-    t = t.flip(dims) if dims else t
-    return t.transpose(-2, -1) if tr else t
+def apply_symmetry(t: torch.Tensor, dims=(), swap: bool = False) -> torch.Tensor:
+    """``t`` flipped along ``dims`` and then, with ``swap``, its last two axes swapped (a
+    view when nothing is flipped). Training's augmentation and :func:`symmetric_mean` both
+    turn a scan this way."""
+    t = t.flip(list(dims)) if dims else t
+    return t.transpose(-2, -1) if swap else t
 
 
-def _unview(t: torch.Tensor, sym) -> torch.Tensor:
-    fr, fc, tr = sym
-    t = t.transpose(-2, -1) if tr else t
-    dims = [d for d, f in ((-2, fr), (-1, fc)) if f]
-    return t.flip(dims) if dims else t
+def undo_symmetry(t: torch.Tensor, dims=(), swap: bool = False) -> torch.Tensor:
+    """The inverse of :func:`apply_symmetry` (swap first, then flip)."""
+    t = t.transpose(-2, -1) if swap else t
+    return t.flip(list(dims)) if dims else t
 
 
 def symmetric_mean(fn, inputs: list[torch.Tensor], views: int) -> torch.Tensor:
@@ -187,8 +186,9 @@ def symmetric_mean(fn, inputs: list[torch.Tensor], views: int) -> torch.Tensor:
         raise ValueError(f"views = {views}: needs a square scan, got {h} x {w} points")
     syms = SYMMETRIES[:views]
     b = inputs[0].shape[0]
-    out = fn(*[torch.cat([_view(t, s) for s in syms]) for t in inputs])
-    return torch.stack([_unview(out[i * b:(i + 1) * b], s) for i, s in enumerate(syms)]).mean(0)
+    out = fn(*[torch.cat([apply_symmetry(t, *s) for s in syms]) for t in inputs])
+    return torch.stack([undo_symmetry(out[i * b:(i + 1) * b], *s)
+                        for i, s in enumerate(syms)]).mean(0)
 
 
 def point_profiles(vol: torch.Tensor, floor: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
