@@ -332,6 +332,38 @@ class Scan:
         k1 = int(min(self.n_bins, -(-(hi - self.t_start) // self.delta_t)))
         return k0, max(k0 + 1, k1)
 
+    def nearest_depth(self, path_min: float) -> float:
+        """The nearest depth a surface can lie at when no return is shorter than ``path_min``.
+
+        A voxel under sensor spot ``s_j`` at depth ``z`` returns no earlier than
+        ``min_l sqrt(d_jl^2 + z^2) + z`` (``d_jl``: its lateral distance to laser spot ``l``;
+        ``2 z`` for confocal scans). Every voxel of a plane nearer than the returned depth
+        would answer before ``path_min``, so a capture whose earliest return is at
+        ``path_min`` holds nothing there: with ``D`` the largest such lateral distance, the
+        plane ``z = (p^2 - D^2) / (2 p)`` (``p / 2`` for confocal scans); 0 when
+        ``p <= D``. Voxels between scan spots answer a fraction of a millimetre later,
+        which the caller's margin covers.
+
+        Parameters
+        ----------
+        path_min : float
+            The earliest return's hidden path (m).
+
+        Returns
+        -------
+        float
+            Depth (m), ``>= 0``.
+        """
+        p = float(path_min)
+        if p <= 0:
+            return 0.0
+        if self.kind == "confocal":
+            return p / 2
+        s = self.sensor_grid.reshape(-1, 3)[:, :2]
+        d = torch.cdist(s, self.lasers()[:, :2]).min(1).values.max()
+        d = float(d)
+        return max(0.0, (p * p - d * d) / (2 * p)) if p > d else 0.0
+
     def default_z_range(self, z_near: float | None = None) -> tuple[float, float]:
         """From ``z_near`` (default: what the first bin can reach) to the farthest depth the
         time window reaches straight ahead of the wall (``t_end / 2`` for confocal)."""

@@ -47,7 +47,8 @@ def cmd_data_gen(args) -> int:
 
     cfg = _load_yaml(args.config) if args.config else None
     out = generate(cfg, args.n, args.out, seed=args.seed, split=args.split, shard=args.shard,
-                   workers=args.workers, progress=not args.no_progress, source=args.config)
+                   workers=args.workers, progress=not args.no_progress, source=args.config,
+                   overwrite=args.overwrite)
     print(f"data-gen: {out} ({args.split}, seed {args.seed}, shard {args.shard[0]}/"
           f"{args.shard[1]})")
     return 0
@@ -56,7 +57,7 @@ def cmd_data_gen(args) -> int:
 def cmd_data_merge(args) -> int:
     from data_gen.dataset import merge
 
-    out = merge(args.shards, args.out)
+    out = merge(args.shards, args.out, overwrite=args.overwrite)
     print(f"data-merge: {len(args.shards)} shards -> {out}")
     return 0
 
@@ -68,9 +69,18 @@ def cmd_simulate(args) -> int:
     from data_gen.noise import spad_counts
     from data_gen.render import render, to_capture
     from nlosnet.io import write_capture
+    from nlosnet.io.outputs import check_paths, claim, run_record
     from nlosnet.io.recon import write_reconstruction
 
+    out = Path(args.out)
+    gt = out.with_name(out.stem + "_gt.h5")
+    check_paths({"--out": out, "ground truth": gt}, {"SCENE": args.scene})
     spec = check_scene(_load_yaml(args.scene), source=args.scene)
+    run = run_record("simulate", scene=spec, seed=args.seed, spp=args.spp,
+                     photons=args.photons, background=args.background,
+                     noise_seed=args.noise_seed)
+    for label, path in (("--out", out), ("--out (its ground truth)", gt)):
+        claim(path, run, overwrite=args.overwrite, label=label)
     res = render(spec, seed=args.seed, spp=args.spp)
     transient = res["transient"]
     note = {"noise": "none (clean)"}
@@ -80,11 +90,19 @@ def cmd_simulate(args) -> int:
                                       rng=np.random.default_rng(args.noise_seed))
         note["noise_seed"] = args.noise_seed
     cap = to_capture(res, transient)
-    cap = cap.replace(metadata={**cap.metadata, **note})
-    out = write_capture(args.out, cap)
-    gt = Path(args.out).with_name(Path(args.out).stem + "_gt.h5")
-    write_reconstruction(gt, res["depth"], res["mask"], res["albedo"], method="ground_truth",
-                         runtime_s=None, metadata={"scene": json.loads(json.dumps(spec))})
+    cap = cap.replace(metadata={**cap.metadata, **note, "run": run})
+    import contextlib
+
+    from nlosnet.io.atomic import atomic_path
+
+    with contextlib.ExitStack() as stack:  # the capture and its ground truth, or neither
+        tmp_gt = stack.enter_context(atomic_path(gt))
+        tmp_out = stack.enter_context(atomic_path(out))
+        write_capture(tmp_out, cap)
+        write_reconstruction(tmp_gt, res["depth"], res["mask"], res["albedo"],
+                             method="ground_truth", runtime_s=None,
+                             metadata={"scene": json.loads(json.dumps(spec)), "run": run},
+                             sensor_grid=cap.sensor_grid_xyz)
     print(f"simulate: {cap.kind} {cap.transient.shape} in {res['render_s']:.2f} s -> {out}; "
           f"ground truth -> {gt}")
     return 0
@@ -96,16 +114,21 @@ def register(sub) -> None:
                        description="Render N random scenes (confocal or single-laser) with "
                                    "ground truth and SPAD noise into one dataset file. "
                                    "Resumes after being killed; --shard renders a subset.")
-    p.add_argument("--config", help="dataset config YAML (default: conventions.md's "
-                                    "default configuration)")
+    p.add_argument("--config", help="dataset config YAML (default: the default "
+                                    "configuration of docs/concepts.md)")
     p.add_argument("--n", type=int, required=True, help="number of samples")
     p.add_argument("--out", required=True, help="output dataset .h5")
-    p.add_argument("--split", default="train", choices=("train", "val", "test"))
+    p.add_argument("--split", default="train", choices=("train", "val", "test"),
+                   help="which split's scene draw (the test split adds the held-out "
+                        "families; default train)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="render processes (default 1)")
     p.add_argument("--shard", type=_shard, default=(0, 1), metavar="I/N",
                    help="render the samples i with i %% N == I (default 0/1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an --out that holds another run's dataset (an interrupted "
+                        "run of the same command resumes without it)")
     p.set_defaults(func=cmd_data_gen)
 
     p = sub.add_parser("data-merge", help="merge data-gen shard files",
@@ -113,6 +136,8 @@ def register(sub) -> None:
                                    "with every sample exactly once.")
     p.add_argument("out", help="output dataset .h5")
     p.add_argument("shards", nargs="+", help="shard files")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an OUT that holds another run's dataset")
     p.set_defaults(func=cmd_data_merge)
 
     p = sub.add_parser("simulate", help="render one scene spec to a capture file",
@@ -127,5 +152,8 @@ def register(sub) -> None:
                                                  "per scan point")
     p.add_argument("--background", type=float, default=0.0,
                    help="background as a fraction of the photon budget (with --photons)")
-    p.add_argument("--noise-seed", type=int, default=0)
+    p.add_argument("--noise-seed", type=int, default=0, help="seed of the SPAD noise "
+                                                             "(default 0)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an --out (or its ground truth) of another run")
     p.set_defaults(func=cmd_simulate)

@@ -104,10 +104,31 @@ def _worker(args):
     return index, sample["render_s"]
 
 
+def _existing_run(out: Path) -> tuple[dict | None, str]:
+    """The metadata of the dataset at ``out`` and a description of it for a refusal."""
+    from nlosnet.io.nlosnet_h5 import DatasetFile
+
+    try:
+        with DatasetFile(out) as ds:
+            meta, n = ds.metadata, len(ds)
+    except Exception:  # noqa: BLE001 - any unreadable file is described as such
+        return None, "a file that is not an nlosnet dataset"
+    what = ", ".join(f"{k} {meta[k]}" for k in ("split", "seed", "shard") if k in meta)
+    return meta, f"a dataset of another run ({n} samples; {what or 'no run recorded'})"
+
+
 def generate(cfg: dict | None, n: int, out, *, seed: int = 0, split: str = "train",
              shard: tuple[int, int] = (0, 1), workers: int = 1, progress: bool = True,
-             source=None) -> Path:
-    """Render (or resume) one split of ``n`` samples into ``out`` (see module docstring)."""
+             source=None, overwrite: bool = False) -> Path:
+    """Render (or resume) one split of ``n`` samples into ``out`` (see module docstring).
+
+    Before any rendering, ``out`` is checked (:mod:`nlosnet.io.outputs`): it must not be the
+    config file or a folder, and a file there that holds another run's dataset (another
+    config, number of samples, seed, split or shard), or is no dataset at all, is refused
+    unless ``overwrite``; the same run's finished file is reported and left as it is.
+    """
+    from nlosnet.io.outputs import OutputError, check_paths
+
     cfg = load_config(cfg, source=source)
     if cfg["capture"]["kind"] == "exhaustive":
         raise ConfigError("datasets hold confocal or single-laser captures", field="capture.kind")
@@ -119,31 +140,42 @@ def generate(cfg: dict | None, n: int, out, *, seed: int = 0, split: str = "trai
     if not (0 <= i_sh < n_sh):
         raise ConfigError(f"expected I/N with 0 <= I < N, got {i_sh}/{n_sh}", field="shard")
     out = Path(out)
+    parts = out.with_name(out.name + ".parts")
+    check_paths({"--out": out}, {"--config": source})
+    if parts.exists() and not parts.is_dir():
+        raise OutputError(f"--out {out}: {parts} (where the samples are rendered) is a file")
     rid = run_id(cfg, n, seed, split)
     mine = [i for i in range(int(n)) if i % n_sh == i_sh]
     if out.exists():
-        try:
-            from nlosnet.io.nlosnet_h5 import DatasetFile
-
-            with DatasetFile(out) as ds:
-                meta = ds.metadata
-            if meta.get("run_id") == rid and meta.get("shard") == [i_sh, n_sh]:
-                log.info("%s: already complete (%d samples)", out, len(mine))
-                return out
-        except Exception:  # noqa: BLE001 - an unreadable target is overwritten
-            pass
-    parts = out.with_name(out.name + ".parts")
-    parts.mkdir(parents=True, exist_ok=True)
+        meta, what = _existing_run(out)
+        if meta is not None and meta.get("run_id") == rid and meta.get("shard") == [i_sh, n_sh]:
+            log.info("%s: already complete (%d samples)", out, len(mine))
+            return out
+        if not overwrite:
+            raise OutputError(f"--out {out}: already holds {what}; refusing to replace it: "
+                              f"pass --overwrite to replace it, or choose another --out")
+        log.info("%s: replacing %s (--overwrite)", out, what)
     manifest = parts / "run.json"
     info = {"run_id": rid, "n": int(n), "seed": int(seed), "split": split,
             "shard": [i_sh, n_sh]}
     if manifest.exists():
-        old = json.loads(manifest.read_text())
+        try:
+            old = json.loads(manifest.read_text())
+        except ValueError:
+            old = None
         if old != info:
-            raise ConfigError(f"{parts} holds parts of another run ({old}); remove it or "
-                              f"use another --out", field="out")
-    else:
-        manifest.write_text(json.dumps(info))
+            if not overwrite:
+                raise OutputError(f"--out {out}: {parts} holds the rendered samples of "
+                                  f"another run ({old}); pass --overwrite to discard them, "
+                                  f"or choose another --out")
+            log.info("%s: discarding the samples of another run (--overwrite)", parts)
+            shutil.rmtree(parts)
+    parts.mkdir(parents=True, exist_ok=True)
+    if not manifest.exists():
+        from nlosnet.io.atomic import atomic_path
+
+        with atomic_path(manifest) as tmp:
+            tmp.write_text(json.dumps(info))
     c = cfg["capture"]
     shape = (int(c["n_bins"]), int(c["n_points"]), int(c["n_points"]))
     todo = [i for i in mine if _read_part(parts / f"sample_{i:07d}.npz", shape) is None]
@@ -243,20 +275,25 @@ def _assemble(out: Path, parts: Path, indices, cfg, info, shape, block: int = 64
     log.info("%s: %d samples written", out, len(indices))
 
 
-def merge(inputs, out, block: int = 64) -> Path:
+def merge(inputs, out, block: int = 64, overwrite: bool = False) -> Path:
     """Join shard files of one run into a dataset with every index exactly once.
 
     The shards' small fields are read first and checked (one run, each index once, none
     missing); the transients and maps are then copied a block of output samples at a time,
-    so memory is bounded by a block, not by the dataset.
+    so memory is bounded by a block, not by the dataset. ``out`` may not be one of the
+    shards, and an ``out`` that holds another run's dataset is refused unless
+    ``overwrite``.
     """
     import h5py
 
     from nlosnet.io.nlosnet_h5 import DatasetFile, DatasetWriter
+    from nlosnet.io.outputs import OutputError, check_paths
 
     inputs = [Path(p) for p in inputs]
     if not inputs:
         raise ConfigError("no shard files given", field="inputs")
+    out = Path(out)
+    check_paths({"OUT": out}, {f"shard {i}": p for i, p in enumerate(inputs)})
     big = ("transient", "depth", "mask", "albedo", "transient_clean")
     metas, idx, seeds, specs, template = [], [], [], [], None
     for p in inputs:
@@ -277,6 +314,12 @@ def merge(inputs, out, block: int = 64) -> Path:
         raise ConfigError(f"shards come from different runs: {sorted(map(str, rid))}",
                           field="run_id")
     n = metas[0]["n"]
+    if out.exists():
+        old, what = _existing_run(out)
+        same = old is not None and old.get("run_id") in rid and old.get("shard") == [0, 1]
+        if not same and not overwrite:
+            raise OutputError(f"OUT {out}: already holds {what}; refusing to replace it: "
+                              f"pass --overwrite to replace it, or choose another OUT")
     src = np.concatenate([np.stack([np.full(len(x), f), np.arange(len(x))], 1)
                           for f, x in enumerate(idx)])  # (file, row) of each shard sample
     idx = np.concatenate(idx)

@@ -36,9 +36,11 @@ def cmd_eval(args) -> int:
     from eval.evaluate import evaluate
     from eval.report import write_report
     from eval.settings import SettingsError, load_settings
+    from nlosnet.io.outputs import check_paths
 
     if args.settings and args.defaults_only:
         raise SettingsError("--settings and --defaults-only exclude each other")
+    check_paths({}, {f"--data {d}": d for d in args.data}, folders={"--out": args.out})
     settings = load_settings(args.settings) if args.settings else None
     if args.defaults_only:
         settings = {"default": [{}]}
@@ -46,7 +48,7 @@ def cmd_eval(args) -> int:
                        settings_source=args.settings, n=args.n, noise_n=args.noise_n,
                        photons=args.photons, jitters_ps=args.jitter, figures=args.figures,
                        seed=args.seed, memory=not args.no_memory,
-                       progress=not args.no_progress, fresh=args.fresh)
+                       progress=not args.no_progress, fresh=args.fresh or args.overwrite)
     stress = None
     if args.stress:
         from eval.stress import stress as run_stress
@@ -71,31 +73,49 @@ def cmd_eval(args) -> int:
         from eval.report import stress_summary
 
         print(f"\nstress: {stress_summary(stress)}")
+    missing = results.get("without_ground_truth") or []
+    if missing:
+        shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3
+                                          else "")
+        print(f"\neval: {len(missing)} of {len(results['captures'])} captures have no ground "
+              f"truth ({shown}), so no error is scored on them (only times); a capture's "
+              f"ground truth is read from <stem>_gt.h5 beside it", file=sys.stderr)
     if results["errors"]:
         print(f"\neval: {sum(e['runs'] for e in results['errors'])} runs failed; see the "
-              f"report's 'Failed runs'", file=sys.stderr)
+              f"report's 'Failed runs' ({paths['report.html']})", file=sys.stderr)
+        return 1
     return 0
 
 
 def cmd_stress(args) -> int:
     import json
+    from pathlib import Path
 
     from eval.report import stress_figure
     from eval.stress import markdown, stress
     from nlosnet.io.atomic import atomic_path
+    from nlosnet.io.outputs import OutputError, check_paths, claim, run_record
 
+    out = Path(args.out) if args.out else None
+    run = run_record("stress", methods=list(map(str, args.methods)), size=args.size,
+                     seed=args.seed, cases=args.cases)
+    files = ("stress.json", "stress.md", "stress.png")
+    if out is not None:  # before any case runs: stress.json records the run of all three
+        check_paths({f: out / f for f in files}, folders={"--out": out})
+        same = claim(out / "stress.json", run, overwrite=args.overwrite)
+        others = [f for f in files[1:] if (out / f).exists()]
+        if others and not same and not args.overwrite and not (out / "stress.json").exists():
+            raise OutputError(f"--out {out}: holds {', '.join(others)} of another run; pass "
+                              f"--overwrite to replace them, or choose another --out")
     res = stress(args.methods, size=args.size, seed=args.seed, progress=not args.no_progress,
                  **({"cases": args.cases} if args.cases else {}))
     text = markdown(res)
-    if args.out:
-        from pathlib import Path
-
+    if out is not None:
         from eval.report import _clean
 
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         with atomic_path(out / "stress.json") as tmp:
-            tmp.write_text(json.dumps(_clean(res), indent=1, allow_nan=False))
+            tmp.write_text(json.dumps({**_clean(res), "run": run}, indent=1,
+                                      allow_nan=False))
         with atomic_path(out / "stress.md") as tmp:
             tmp.write_text("# Stress tests\n\n" + text + "\n")
         stress_figure(res, out / "stress.png")
@@ -111,13 +131,14 @@ def register(sub) -> None:
         description="Run classical methods and models (every setting of a sweep) on the same "
                     "captures and write REPORT_DIR/report.html (self-contained), report.md "
                     "and results.json: error against run time, a figure grid, noise curves. "
-                    "Resumes after being killed (runs are recorded as they finish).")
+                    "Resumes after being killed (runs are recorded as they finish). Exits 1 "
+                    "when any run failed (the report is still written).")
     p.add_argument("--data", nargs="+", required=True,
                    help="dataset files and/or capture files (ground truth of a capture from "
                         "<stem>_gt.h5 beside it)")
     p.add_argument("--methods", type=_methods, default=list(DEFAULT_METHODS),
-                   help="comma-separated: bp,fbp,pf,rsd,lct,fk, model files (.onnx, .pt), "
-                        "'shipped' (the shipped model) or 'all' (default: all)")
+                   help=f"comma-separated: {','.join(CLASSICAL)}, model files (.onnx, .pt), "
+                        f"'shipped' (the shipped model) or 'all' (default: all)")
     p.add_argument("--settings", help="settings sweep YAML (default: the built-in sweep)")
     p.add_argument("--defaults-only", action="store_true",
                    help="each method with its default setting only (no sweep)")
@@ -137,6 +158,8 @@ def register(sub) -> None:
                    help="skip the peak-memory measurement (one process per setting)")
     p.add_argument("--fresh", action="store_true",
                    help="discard the records of an earlier evaluation in --out")
+    p.add_argument("--overwrite", action="store_true",
+                   help="the same as --fresh (the flag every command takes)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
 
@@ -147,10 +170,17 @@ def register(sub) -> None:
         description="Run every stress case (dtype, extreme Wiener SNR, zero, huge, saturated "
                     "and hot-pixel counts, few photons, odd/prime sizes, tiny and huge bins) "
                     "for every method; exit 1 if any case fails.")
-    q.add_argument("--methods", type=_methods, default=list(DEFAULT_METHODS))
-    q.add_argument("--size", choices=("small", "full"), default="small")
+    q.add_argument("--methods", type=_methods, default=list(DEFAULT_METHODS),
+                   help=f"comma-separated: {','.join(CLASSICAL)}, model files (.onnx, .pt), "
+                        f"'shipped' or 'all' (default: all)")
+    q.add_argument("--size", choices=("small", "full"), default="small",
+                   help="small: 12 x 12 scans of 64-160 bins (CI); full: the default "
+                        "configuration, 32 x 32 x 256 (default small)")
     q.add_argument("--cases", nargs="+", choices=CASES, help="a subset of the cases")
     q.add_argument("--out", help="folder for stress.json, stress.md, stress.png")
-    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--overwrite", action="store_true",
+                   help="replace the files of a stress run with other options in --out")
+    q.add_argument("--seed", type=int, default=0,
+                   help="seed of the cases' random counts (default 0)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.set_defaults(func=cmd_stress)

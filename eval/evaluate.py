@@ -105,17 +105,11 @@ def evaluate(data, methods, out, *, settings: dict | None = None,
     fresh : bool
         Discard the records of an earlier evaluation in ``out``.
     """
-    # one log line per reconstruction is noise in an evaluation of thousands (-vv keeps
-    # it); the logger's level is restored afterwards
-    rlog = logging.getLogger("nlosnet.reconstruct")
-    level = rlog.level
-    if not rlog.isEnabledFor(logging.DEBUG):
-        rlog.setLevel(logging.WARNING)
-    try:
+    from nlosnet.reconstruct import quiet_log
+
+    with quiet_log():  # one log line per reconstruction is noise in an evaluation
         return _evaluate(data, methods, Path(out), settings, settings_source, n, noise_n,
                          photons, jitters_ps, figures, seed, memory, progress, fresh)
-    finally:
-        rlog.setLevel(level)
 
 
 def _evaluate(data, methods, out: Path, settings, settings_source, n, noise_n, photons,
@@ -275,6 +269,7 @@ def summarise(done: dict, methods, sweeps, state, mem, samples, fig_ids) -> dict
         "state": state,
         "captures": [s.id for s in samples],
         "with_ground_truth": sum(s.gt is not None for s in samples),
+        "without_ground_truth": [s.id for s in samples if s.gt is None],
         "table": rows,
         "curves": curves,
         "figure_captures": fig_ids,

@@ -230,18 +230,20 @@ def stress(methods, size: str = "small", cases=CASES, seed: int = 0,
     if unknown:
         raise ValueError(f"cases: unknown {sorted(unknown)}; expected some of {CASES}")
     from nlosnet.infer import progress_bar
+    from nlosnet.reconstruct import quiet_log
 
     out = []
     bar = progress_bar(len(resolved) * len(cases), progress, "stress")
-    for m in resolved:
-        runner = make_runner(m)
-        base = model_geometry(runner) if is_model(m) else base_geometry(size)
-        for case in cases:
-            res = run_case(m, runner, case, base, seed)
-            log.info("stress %s %s: %s %s", res["method"], case, res["status"],
-                     res["deviation"])
-            out.append(res)
-            bar.update()
+    with quiet_log():  # the table says it all; -vv shows each case and reconstruction
+        for m in resolved:
+            runner = make_runner(m)
+            base = model_geometry(runner) if is_model(m) else base_geometry(size)
+            for case in cases:
+                res = run_case(m, runner, case, base, seed)
+                log.debug("stress %s %s: %s %s", res["method"], case, res["status"],
+                          res["deviation"])
+                out.append(res)
+                bar.update()
     bar.close()
     return {"size": size, "seed": seed, "cases": out}
 

@@ -2,7 +2,12 @@
 
 Errors in the user's input (a bad file, a missing field, a wrong shape) are printed as one
 line naming the file and the field, and the command exits with status 2; ``--debug`` shows the
-traceback instead. Logs go to stderr through :mod:`logging` (``-v`` for more, ``-q`` for less).
+traceback instead. Logs go to stderr through :mod:`logging` (``-v`` for more, ``-q`` for less);
+``--debug``, ``-v`` and ``-q`` are taken before or after the subcommand. Every command checks
+its outputs before it works (:mod:`nlosnet.io.outputs`): none may be one of its inputs or
+hold another run's results (``--overwrite`` replaces those). ``SIGTERM`` is turned into an
+exception so that a killed command removes its temporary files; a closed output pipe
+(``nlosnet info X | head -1``) ends the command quietly.
 """
 
 from __future__ import annotations
@@ -10,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -20,6 +27,16 @@ from nlosnet.errors import NlosError
 log = logging.getLogger("nlosnet")
 
 EXIT_USAGE = 2
+EXIT_SIGPIPE = 128 + signal.SIGPIPE  # what a shell reports for a tool killed by a closed pipe
+EXIT_SIGTERM = 128 + signal.SIGTERM
+
+
+class Terminated(BaseException):
+    """``SIGTERM`` as an exception, so that ``finally`` blocks and temporary files clean up."""
+
+
+def _on_sigterm(signum, frame):  # pragma: no cover - exercised in a subprocess test
+    raise Terminated()
 
 
 # ---------------------------------------------------------------------- commands
@@ -52,23 +69,36 @@ def format_summary(path: str, fmt: str, s: dict) -> str:
     return "\n".join(lines)
 
 
+def _is_reconstruction(path) -> bool:
+    from nlosnet.io.recon import is_reconstruction
+
+    return is_reconstruction(path)
+
+
 def cmd_info(args) -> int:
     from nlosnet.io import DatasetFile, detect_format, read_capture
 
+    png = getattr(args, "png", None)
+    if _is_reconstruction(args.file):
+        return _info_reconstruction(args, png)
+    if png:
+        raise NlosError(f"--png draws reconstruction files; {args.file} is a capture (use "
+                        f"nlosnet reconstruct CAPTURE --out R.h5 --png)")
     fmt = detect_format(args.file)
     if fmt == "nlosnet-dataset":
         with DatasetFile(args.file) as ds:
+            index = ds.check_index(args.index if args.index is not None else 0)
             summary = ds.summary()
-            cap = ds.capture(args.index)
+            cap = ds.capture(index)
         if args.json:
             print(json.dumps({"file": str(args.file), "format": fmt, "dataset": summary,
                               "sample": cap.summary()}, indent=2))
         else:
             print(f"dataset:       {summary['n_samples']} samples, fields "
                   f"{', '.join(summary['fields'])}")
-            print(format_summary(args.file, fmt, cap.summary()) + f"\n(sample {args.index})")
+            print(format_summary(args.file, fmt, cap.summary()) + f"\n(sample {index})")
         return 0
-    cap = read_capture(args.file)
+    cap = read_capture(args.file, index=args.index)
     summary = cap.summary()
     if args.json:
         print(json.dumps({"file": str(args.file), "format": fmt, **summary,
@@ -81,16 +111,75 @@ def cmd_info(args) -> int:
     return 0
 
 
+def _info_reconstruction(args, png) -> int:
+    """``nlosnet info`` of a reconstruction file: its maps in numbers, and with ``--png`` the
+    figure ``reconstruct --png`` draws (front, top and depth views from the stored volume;
+    the three maps when it stores none)."""
+    from nlosnet.io.outputs import check_paths, claim, run_record
+    from nlosnet.io.recon import read_reconstruction, summarise_reconstruction
+
+    if args.index not in (None, 0):
+        raise NlosError(f"{args.file}: a reconstruction file holds one result; --index "
+                        f"applies to dataset files only")
+    if png:
+        png = Path(args.file).with_suffix(".png")
+        check_paths({"--png": png}, {"file": args.file})
+        run = run_record("info --png", file=str(Path(args.file).resolve()))
+        claim(png, run, overwrite=args.overwrite, label="--png")
+    rec = read_reconstruction(args.file)
+    s = summarise_reconstruction(rec)
+    if args.json:
+        print(json.dumps({"file": str(args.file), "format": "nlosnet-reconstruction", **s},
+                         indent=2))
+    else:
+        print(format_reconstruction(args.file, s))
+    if png:
+        from nlosnet.figures import figure_of_reconstruction
+
+        figure_of_reconstruction(png, rec, title=f"{Path(args.file).name}: {s['method']}",
+                                 run=run)
+        print(f"figure -> {png}")
+    return 0
+
+
+def format_reconstruction(path, s: dict) -> str:
+    """Human-readable text of :func:`nlosnet.io.recon.summarise_reconstruction`."""
+    lines = [f"file:          {path}", "format:        nlosnet reconstruction",
+             f"method:        {s['method']}"]
+    if s.get("capture"):
+        lines.append(f"capture:       {s['capture']}")
+    rt = s.get("runtime_s")
+    lines += [f"runtime:       {'-' if rt is None else f'{rt:.4g} s'}",
+              f"maps:          {tuple(s['shape'])} (H, W)",
+              f"mask:          {s['mask_pixels']}/{s['pixels']} pixels"]
+    if s.get("depth_m_on_mask"):
+        lo, med, hi = s["depth_m_on_mask"]
+        lines.append(f"depth on mask: {lo:.4g} / {med:.4g} / {hi:.4g} m (min / median / max)")
+    if s.get("albedo_max") is not None:
+        lines.append(f"albedo:        max {s['albedo_max']:.4g}")
+    if s.get("volume_shape"):
+        zr = s.get("volume_z_range_m")
+        lines.append(f"volume:        {tuple(s['volume_shape'])} (Z, H, W)"
+                     + (f" over {_fmt_range(*zr)}" if zr else ""))
+    for key in ("no_signal", "default_method"):
+        if s.get(key):
+            lines.append(f"{key.replace('_', ' ') + ':':15s}{s[key]}")
+    return "\n".join(lines)
+
+
 def cmd_convert(args) -> int:
     from nlosnet.io import detect_format, read_capture, write_capture
+    from nlosnet.io.outputs import check_paths, claim, run_record
 
     src, dst = Path(args.input), Path(args.output)
-    if src.resolve() == dst.resolve():
-        raise NlosError(f"{dst}: output would overwrite the input")
+    check_paths({"OUTPUT": dst}, {"INPUT": src})
+    run = run_record("convert", input=str(src.resolve()), index=args.index)
+    claim(dst, run, overwrite=args.overwrite, label="OUTPUT")
     fmt = detect_format(src)
     cap = read_capture(src, index=args.index)
     layout = cap.metadata.get("layout")
     cap.metadata["converted_from"] = {"file": src.name, "format": fmt, "on_load": layout}
+    cap.metadata["run"] = run
     write_capture(dst, cap)
     what = f" (on load: {json.dumps(layout)})" if layout else " (transient unchanged)"
     log.info("wrote %s from %s file %s%s", dst, fmt, src, what)
@@ -98,37 +187,52 @@ def cmd_convert(args) -> int:
     return 0
 
 
+DEMO_FILES = ("default_scene.h5", "default_scene_gt.h5", "default_scene_lct.h5",
+              "default_scene_lct.png", "demo_scenes.h5")
+
+
+def progress_wanted(args) -> bool:
+    """Progress bars: on when stderr is a terminal, off with ``--no-progress``."""
+    return not getattr(args, "no_progress", False) and sys.stderr.isatty()
+
+
 def cmd_demo(args) -> int:
     import time
 
     from nlosnet.default_scene import DEFAULT_CONFIG, render_scene, scene_ground_truth
     from nlosnet.io import write_capture
+    from nlosnet.io.outputs import check_paths, claim, run_record
     from nlosnet.io.recon import write_reconstruction
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_paths({}, folders={"--out": out})
+    run = run_record("demo", photons=float(args.photons))
+    for name in DEMO_FILES:  # before any work: nothing of another run is replaced
+        claim(out / name, run, overwrite=args.overwrite, label="--out", hint="--overwrite")
     t0 = time.perf_counter()
     cap = render_scene(photons_per_point=args.photons)
+    cap.metadata["run"] = run
     log.info("rendered the built-in scene in %.2f s", time.perf_counter() - t0)
     cap_path = write_capture(out / "default_scene.h5", cap)
     depth, mask, albedo = scene_ground_truth()
     write_reconstruction(out / "default_scene_gt.h5", depth, mask, albedo,
                          method="ground_truth", runtime_s=None,
-                         metadata={"scene": cap.metadata["scene"]})
+                         metadata={"scene": cap.metadata["scene"], "run": run})
     print(f"demo: rendered the built-in hidden scene ({DEFAULT_CONFIG.n_points}x"
           f"{DEFAULT_CONFIG.n_points} confocal scan, {DEFAULT_CONFIG.n_bins} bins) -> "
           f"{cap_path}")
     print(f"demo: ground truth -> {out / 'default_scene_gt.h5'}")
     print()
-    status = cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=0))
+    status = cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=None, png=None,
+                                         overwrite=False))
     if not args.no_reconstruct:
-        _demo_reconstruct(cap, out, depth, mask)
+        _demo_reconstruct(cap, out, depth, mask, run, args)
     if not args.no_reconstruct and not args.no_report:
-        status = status or _demo_report(out)
+        status = status or _demo_report(out, run, args)
     return status
 
 
-def _demo_report(out: Path) -> int:
+def _demo_report(out: Path, run: dict, args) -> int:
     """The demo's closing report: ``nlosnet eval`` (registered by the ``eval`` package
     through the ``nlosnet.commands`` entry point, so nlosnet does not import it) on the
     demo scenes, every classical method and the shipped model with default settings."""
@@ -139,17 +243,20 @@ def _demo_report(out: Path) -> int:
     if not subs or "eval" not in subs[0].choices:  # pragma: no cover - eval not installed
         print("demo: no report (the eval subcommand is not installed)")
         return 0
-    args = parser.parse_args(
-        ["eval", "--data", str(out / "demo_scenes.h5"), "--out", str(out / "report"),
-         "--defaults-only", "--noise-n", "2", "--photons", "1e2,1e4,1e6", "--jitter",
-         "0,240", "--figures", str(len(DEMO_SCENES)), "--fresh", "--no-progress"])
-    path = write_demo_dataset(out / "demo_scenes.h5")
+    argv = ["eval", "--data", str(out / "demo_scenes.h5"), "--out", str(out / "report"),
+            "--defaults-only", "--noise-n", "2", "--photons", "1e2,1e4,1e6", "--jitter",
+            "0,240", "--figures", str(len(DEMO_SCENES)), "--fresh"]
+    if not progress_wanted(args):
+        argv.append("--no-progress")
+    eval_args = parser.parse_args(argv)
+    path = write_demo_dataset(out / "demo_scenes.h5", run=run)
     print(f"\ndemo: report on the {len(DEMO_SCENES)} demo scenes ({path}): every classical "
-          f"method and the shipped model, default settings")
-    return int(args.func(args) or 0)
+          f"method and the shipped model, default settings"
+          + ("" if progress_wanted(args) else " (2-4 minutes on 2 cores; no progress bar)"))
+    return int(eval_args.func(eval_args) or 0)
 
 
-def _demo_reconstruct(cap, out: Path, depth, mask) -> None:
+def _demo_reconstruct(cap, out: Path, depth, mask, run: dict, args) -> None:
     """LCT and, when one is shipped, the default model on the demo capture."""
     import numpy as np
 
@@ -160,9 +267,11 @@ def _demo_reconstruct(cap, out: Path, depth, mask) -> None:
         return 1000 * float(np.sqrt(np.mean((d[mask] - depth[mask]) ** 2)))
 
     res = reconstruct_capture(cap, "lct")
-    write_result(out / "default_scene_lct.h5", res)
+    write_result(out / "default_scene_lct.h5", res, extra={"run": run},
+                 sensor_grid=cap.sensor_grid_xyz)
     reconstruction_figure(out / "default_scene_lct.png", res.volume, res.z, res.depth,
-                          res.albedo, res.mask, cap.sensor_grid_xyz, title="demo: lct")
+                          res.albedo, res.mask, cap.sensor_grid_xyz, title="demo: lct",
+                          run=run)
     print(f"\ndemo: lct in {res.runtime_s:.3f} s, depth RMSE on the true mask "
           f"{rmse(res.depth):.1f} mm -> {out / 'default_scene_lct.h5'}")
     from nlosnet import zoo
@@ -177,7 +286,7 @@ def _demo_reconstruct(cap, out: Path, depth, mask) -> None:
         return
     model = OnnxModel(onnx_path)
     rec = infer_files(model, [out / "default_scene.h5"], out / "model", png=True,
-                      progress=False)[0]
+                      progress=False, overwrite=args.overwrite)[0]
     from nlosnet.io.recon import read_reconstruction
 
     pred = read_reconstruction(rec["output"])
@@ -214,27 +323,67 @@ def _method_options(args) -> dict:
 
 
 def cmd_reconstruct(args) -> int:
-    from nlosnet.io import read_capture
-    from nlosnet.reconstruct import reconstruct_capture, write_result
+    import contextlib
 
+    from nlosnet.io import read_capture
+    from nlosnet.io.atomic import atomic_path
+    from nlosnet.io.outputs import check_paths, claim, run_record
+    from nlosnet.reconstruct import (
+        default_method,
+        moveout_warning,
+        reconstruct_capture,
+        write_result,
+    )
+
+    out = Path(args.out)
+    png = out.with_suffix(".png") if args.png else None
+    check_paths({"--out": out, "--png": png}, {"CAPTURE": args.capture})
     cap = read_capture(args.capture, index=args.index)
-    res = reconstruct_capture(cap, args.method, zmin=args.zmin, zmax=args.zmax,
+    method, reason = args.method, None
+    if method is None:
+        method, reason = default_method(cap)
+    args.method = method
+    opts = _method_options(args)
+    run = run_record("reconstruct", capture=str(Path(args.capture).resolve()),
+                     index=args.index, method=method, options=opts, zmin=args.zmin,
+                     zmax=args.zmax, depth_planes=args.depth_planes, dtype=args.dtype,
+                     mask_fraction=args.mask_fraction, volume=not args.no_volume)
+    claim(out, run, overwrite=args.overwrite, label="--out")
+    if png is not None:
+        claim(png, run, overwrite=args.overwrite, label="--png")
+    if reason:
+        print(f"{args.capture}: method {method} (default; {reason}; --method chooses "
+              f"another)")
+    warning = moveout_warning(cap, method)
+    if warning:
+        log.warning("%s", warning)
+    res = reconstruct_capture(cap, method, zmin=args.zmin, zmax=args.zmax,
                               depth_planes=args.depth_planes, dtype=args.dtype,
-                              mask_fraction=args.mask_fraction, **_method_options(args))
+                              mask_fraction=args.mask_fraction, **opts)
     extra = {"capture": Path(args.capture).name,
-             "capture_format": cap.metadata.get("format")}
-    out = write_result(args.out, res, with_volume=not args.no_volume, extra=extra)
-    print(f"{args.capture}: {args.method} in {res.runtime_s:.3f} s, "
+             "capture_format": cap.metadata.get("format"), "run": run,
+             "method_chosen": "default: " + reason if reason else "--method"}
+    if warning:
+        extra["warning"] = warning
+    with contextlib.ExitStack() as stack:  # both files, or neither
+        tmp_png = stack.enter_context(atomic_path(png)) if png is not None else None
+        tmp_out = stack.enter_context(atomic_path(out))
+        write_result(tmp_out, res, with_volume=not args.no_volume, extra=extra,
+                     sensor_grid=cap.sensor_grid_xyz)
+        if tmp_png is not None:
+            from nlosnet.figures import reconstruction_figure
+
+            reconstruction_figure(tmp_png, res.volume, res.z, res.depth, res.albedo,
+                                  res.mask, cap.sensor_grid_xyz,
+                                  title=f"{Path(args.capture).name}: {method} "
+                                        f"({res.runtime_s:.2f} s)", run=run)
+    if res.metadata.get("no_signal"):
+        print(f"{args.capture}: no signal: {res.metadata['no_signal']}; the mask is empty")
+    print(f"{args.capture}: {method} in {res.runtime_s:.3f} s, "
           f"{len(res.z)} planes over [{res.z[0]:.3g}, {res.z[-1]:.3g}] m, "
           f"{int(res.mask.sum())}/{res.mask.size} pixels on the mask -> {out}")
-    if args.png:
-        from nlosnet.figures import reconstruction_figure
-
-        reconstruction_figure(args.png, res.volume, res.z, res.depth, res.albedo, res.mask,
-                              cap.sensor_grid_xyz,
-                              title=f"{Path(args.capture).name}: {args.method} "
-                                    f"({res.runtime_s:.2f} s)")
-        print(f"figure -> {args.png}")
+    if png is not None:
+        print(f"figure -> {png}")
     return 0
 
 
@@ -245,7 +394,8 @@ def cmd_export(args) -> int:
     ck = Path(args.checkpoint)
     if not ck.exists() and args.checkpoint in zoo.available():
         ck = zoo.ZOO / f"{args.checkpoint}.pt"
-    side = export_onnx(ck, args.out, opset=args.opset, verify=not args.no_verify)
+    side = export_onnx(ck, args.out, opset=args.opset, verify=not args.no_verify,
+                       overwrite=args.overwrite)
     par = side.get("parity", {})
     worst = max(par["max_rel_diff"].values()) if par.get("verified") else None
     print(f"{ck} ({side['family']}) -> {args.out} ({side['bytes'] / 1e6:.2f} MB, opset "
@@ -267,7 +417,7 @@ def cmd_infer(args) -> int:
     failed = None
     try:
         records = infer_files(model, args.captures, args.out, batch=args.batch, png=args.png,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress, overwrite=args.overwrite)
     except InferError as exc:
         records, failed = exc.records, exc
     for r in records:
@@ -291,12 +441,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    p = sub.add_parser("info", help="summarise a capture or dataset file",
+    p = sub.add_parser("info", help="summarise a capture, dataset or reconstruction file",
                        description="Print kind, shape, bin width, time window, wall extent and "
-                                   "total counts of a capture in any supported format.")
-    p.add_argument("file", help="capture file (nlosnet, y-tal, Zaragoza HDF5, Stanford .mat)")
+                                   "total counts of a capture in any supported format (one "
+                                   "sample of a dataset file); for a reconstruction file its "
+                                   "method, maps, mask and depths, and with --png its figure.")
+    p.add_argument("file", help="capture file (nlosnet, y-tal, Zaragoza HDF5, Stanford .mat), "
+                                "dataset file or reconstruction file")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
+    p.add_argument("--index", type=int, help="sample of a dataset file (default 0)")
+    p.add_argument("--png", action="store_true",
+                   help="reconstruction files: also draw the figure, beside FILE as FILE.png")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a --png that holds another run's figure")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("convert", help="convert a capture to nlosnet's HDF5 format",
@@ -304,13 +461,23 @@ def build_parser() -> argparse.ArgumentParser:
                                    "nlosnet's HDF5 format (atomically).")
     p.add_argument("input", help="capture file in any supported format")
     p.add_argument("output", help="output .h5 file")
-    p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
+    p.add_argument("--index", type=int, help="sample of a dataset file (default 0)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an OUTPUT that holds another run's result")
     p.set_defaults(func=cmd_convert)
 
-    p = sub.add_parser("demo", help="render the built-in default scene and summarise it",
+    p = sub.add_parser("demo", help="render the built-in scene, reconstruct it, report "
+                                    "(a few minutes)",
                        description="Render the built-in hidden scene with the three-bounce "
-                                   "forward model to a capture file (default configuration), "
-                                   "write its ground truth, and summarise the capture.")
+                                   "forward model to OUT/default_scene.h5 (default "
+                                   "configuration), write its ground truth, summarise the "
+                                   "capture, reconstruct it with the LCT and with the shipped "
+                                   "model in onnxruntime (each one's depth error and time), "
+                                   "then write an evaluation report of every method on the "
+                                   "four demo scenes (OUT/report/report.html). About 2-4 "
+                                   "minutes on 2 CPU cores, nearly all of it the report "
+                                   "(--no-report: about 10 seconds). Progress bars show "
+                                   "when stderr is a terminal.")
     p.add_argument("--out", default="demo", help="output folder (default: demo)")
     p.add_argument("--photons", type=float, default=1e4,
                    help="mean expected counts per scan point (default 1e4)")
@@ -318,26 +485,35 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the closing evaluation report (nlosnet eval on the demo scenes)")
     p.add_argument("--no-reconstruct", action="store_true",
                    help="only render: skip the LCT and model reconstructions")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bars (they show only when stderr is a terminal)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the files of a demo run with other options in OUT")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("reconstruct", help="classical reconstruction of a capture",
                        description="Reconstruct a capture with a classical method and write "
                                    "depth, mask, albedo (and the volume) to an HDF5 file. "
                                    "Direct light is gated and the depth range chosen from "
-                                   "the capture when not given.")
+                                   "the capture's signal when not given; without --method, "
+                                   "the fastest accurate method for the capture's kind (lct "
+                                   "for confocal, rsd for single-laser, pf for exhaustive) is "
+                                   "used and named.")
     p.add_argument("capture", help="capture file in any supported format")
     from nlosnet.reconstruct import METHODS  # numpy-only module
 
-    p.add_argument("--method", required=True, choices=METHODS,
-                   help="bp back-projection, fbp filtered BP, pf phasor (Morlet) BP, rsd fast "
-                        "phasor RSD, lct light-cone transform, fk f-k migration; iterative "
-                        "least squares: cgls (Tikhonov), sart, admm (non-negativity, L1, 3-D "
-                        "TV)")
+    p.add_argument("--method", choices=METHODS,
+                   help="default: lct for confocal captures, rsd for single-laser ones, pf "
+                        "for exhaustive ones. bp back-projection, fbp filtered BP, pf phasor "
+                        "(Morlet) BP, rsd fast phasor RSD, lct light-cone transform, fk f-k "
+                        "migration; iterative least squares: cgls (Tikhonov), sart, admm "
+                        "(non-negativity, L1, 3-D TV)")
     p.add_argument("--zmin", type=float, help="nearest depth (m; default from the capture)")
     p.add_argument("--zmax", type=float, help="farthest depth (m; default: what the time "
                                               "window reaches)")
     p.add_argument("--depth-planes", type=int, help="number of depth planes")
-    p.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    p.add_argument("--dtype", default="float32", choices=("float32", "float64"),
+                   help="precision of the reconstruction (default float32)")
     p.add_argument("--mask-fraction", type=float, default=0.25,
                    help="mask: albedo above this fraction of its peak (default 0.25)")
     p.add_argument("--snr", type=float, help="lct: Wiener SNR (default 10)")
@@ -348,10 +524,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, help="cgls/sart/admm: most iterations")
     p.add_argument("--warm-start", choices=("none", "lct", "fk"),
                    help="cgls/sart/admm: start from the LCT or f-k solution (confocal)")
-    p.add_argument("--index", type=int, default=0, help="sample of a dataset file (default 0)")
+    p.add_argument("--index", type=int, help="sample of a dataset file (default 0)")
     p.add_argument("--no-volume", action="store_true", help="do not store the volume")
     p.add_argument("--out", required=True, help="output reconstruction .h5")
-    p.add_argument("--png", help="also write a figure (front, top, depth)")
+    p.add_argument("--png", action="store_true",
+                   help="also write a figure (front, top, depth) beside --out, as OUT.png")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an --out (or its .png) that holds another run's result")
     p.set_defaults(func=cmd_reconstruct)
 
     p = sub.add_parser("export", help="export a trained model to ONNX (needs torch, onnx)",
@@ -368,6 +547,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--opset", type=int, default=20, help="ONNX opset (default 20)")
     p.add_argument("--no-verify", action="store_true",
                    help="skip the onnxruntime-vs-torch check")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an --out that holds another export")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("infer", help="run an ONNX model on captures (onnxruntime, no torch)",
@@ -377,16 +558,38 @@ def build_parser() -> argparse.ArgumentParser:
                                    "binned to the model's geometry (each step is reported); "
                                    "others are refused. Writes OUT/<capture stem>.h5 (depth, "
                                    "mask, albedo on the capture's own grid, runtime_s).")
-    p.add_argument("model", help="MODEL.onnx (with MODEL.onnx.json beside it)")
+    p.add_argument("model", help="MODEL.onnx (with MODEL.onnx.json beside it; nlosnet export "
+                                 "makes both from a checkpoint)")
     p.add_argument("captures", nargs="+", help="capture files, folders or glob patterns")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--png", action="store_true", help="also write OUT/<stem>.png")
+    p.add_argument("--out", required=True, help="output folder (made when the first output "
+                                                "is written)")
+    p.add_argument("--png", action="store_true",
+                   help="also write a figure beside each output, as OUT/<stem>.png")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace outputs that hold another run's results")
     p.add_argument("--threads", type=int, help="onnxruntime threads (default: one per core)")
     p.add_argument("--batch", type=int, default=1, help="captures per onnxruntime call")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_infer)
     _plugin_commands(sub)
+    for name, subparser in sub.choices.items():  # the common options after the subcommand too
+        _common_options(subparser, name)
     return parser
+
+
+def _common_options(p: argparse.ArgumentParser, name: str) -> None:
+    """``--debug``, ``-v`` and ``-q`` on a subcommand's parser (they keep the top-level
+    value when not given after the subcommand: ``default=SUPPRESS``)."""
+    have = {s for a in p._actions for s in a.option_strings}
+    if "--debug" not in have:
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show tracebacks on errors")
+    if "--verbose" not in have and "-v" not in have:
+        p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                       help="more logging")
+    if "--quiet" not in have and "-q" not in have:
+        p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                       help="warnings and errors only")
 
 
 def _plugin_commands(sub) -> None:
@@ -409,17 +612,40 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
                         stream=sys.stderr, force=True)
 
 
+def _quiet_closed_pipe() -> int:
+    """Stop writing to a closed stdout without another error at exit (as ``cat`` or
+    ``grep`` end when ``head`` has read enough)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return EXIT_SIGPIPE
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nlosnet`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet)
     func: Callable = args.func
+    previous = None
     try:
-        return int(func(args) or 0)
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (an embedding program): leave it alone
+        pass
+    try:
+        status = int(func(args) or 0)
+        sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        return _quiet_closed_pipe()
     except KeyboardInterrupt:
         print("nlosnet: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("nlosnet: terminated", file=sys.stderr)
+        return EXIT_SIGTERM
     except ImportError as exc:  # an optional dependency missing (a torch-free install)
         if args.debug:
             raise
@@ -432,6 +658,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = str(exc).replace("\n", " ")
         print(f"nlosnet {args.command}: error: {msg}", file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

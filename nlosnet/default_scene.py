@@ -169,13 +169,14 @@ DEMO_SCENES = {
 
 
 def write_demo_dataset(path, photons_per_point: float = 1e4, seed: int = 0,
-                       config: CaptureConfig = DEFAULT_CONFIG):
+                       config: CaptureConfig = DEFAULT_CONFIG, run: dict | None = None):
     """The demo's scenes as a dataset file (stacked layout of ``conventions.md``).
 
     Each scene of :data:`DEMO_SCENES` is rendered by :func:`render_scene` (noise-free, scaled
     to ``photons_per_point`` expected counts per scan point) into ``transient_clean``;
     ``transient`` holds Poisson counts of it (``numpy.random.default_rng(seed)``), and the
-    exact ground truth comes from :func:`scene_ground_truth`.
+    exact ground truth comes from :func:`scene_ground_truth`. ``run`` (a
+    :func:`nlosnet.io.outputs.run_record`) is stored in the metadata.
 
     Returns
     -------
@@ -199,4 +200,4 @@ def write_demo_dataset(path, photons_per_point: float = 1e4, seed: int = 0,
         metadata={"made_by": "nlosnet.default_scene.write_demo_dataset", "seed": seed,
                   "photons_per_point": photons_per_point,
                   "noise": "Poisson counts of the rendered transient (no jitter, no "
-                           "background)"})
+                           "background)", **({"run": run} if run else {})})

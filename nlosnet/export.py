@@ -164,8 +164,17 @@ def _export_graph(wrapper, example, path: Path, opset: int) -> None:
                           f"({str(exc).splitlines()[0][:300]})") from exc
 
 
+def export_run(checkpoint, opset: int) -> dict:
+    """The run record of an export (:func:`nlosnet.io.outputs.run_record`): the checkpoint's
+    bytes (sha256) and the opset."""
+    from nlosnet.infer import sha256_file
+    from nlosnet.io.outputs import run_record
+
+    return run_record("export", checkpoint_sha256=sha256_file(checkpoint), opset=int(opset))
+
+
 def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
-                seed: int = 0) -> dict:
+                seed: int = 0, overwrite: bool = False) -> dict:
     """Export a training checkpoint or shipped ``.pt`` to ``out`` (``.onnx``) + sidecar.
 
     Parameters
@@ -180,6 +189,9 @@ def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
         Run onnxruntime on a random input (seeded by ``seed``) and record the largest
         difference from torch, relative to the output range, in the sidecar; raise if it
         exceeds 1e-4.
+    overwrite : bool
+        Replace an ``out`` that holds another export (another checkpoint or opset) or a
+        file nlosnet did not write; without it such an ``out`` is refused before any work.
 
     Returns
     -------
@@ -197,6 +209,12 @@ def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
     out = Path(out)
     if out.suffix != ".onnx":
         raise ExportError(f"{out}: expected a .onnx output file")
+    from nlosnet.io.outputs import check_paths, claim
+
+    check_paths({"--out": out, "sidecar": Path(str(out) + ".json")}, {"CHECKPOINT": ck_path})
+    run = export_run(ck_path, opset)
+    for path in (out, Path(str(out) + ".json")):
+        claim(path, run, overwrite=overwrite, label="--out")
     try:
         ck = torch.load(ck_path, weights_only=True, map_location="cpu")
         config = json.loads(ck["config"])
@@ -230,6 +248,7 @@ def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
             "checkpoint": ck_path.name,
             "training": meta,
             "opset": int(opset),
+            "run": run,
             "package_version": __version__,
             "torch_version": torch.__version__,
             "onnx_version": onnx.__version__,

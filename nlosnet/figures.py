@@ -16,15 +16,22 @@ import numpy as np
 from nlosnet.io.atomic import atomic_path
 
 
-def save_figure(fig, path, title: str = "", dpi: int = 110) -> Path:
-    """Title, write atomically as PNG, close; returns the path."""
+def save_figure(fig, path, title: str = "", dpi: int = 110, run: dict | None = None) -> Path:
+    """Title, write atomically as PNG, close; returns the path. ``run`` (a
+    :func:`nlosnet.io.outputs.run_record`) is stored in the PNG's ``nlosnet-run`` text chunk,
+    so a later command can tell its own figure from another run's."""
+    import json
+
     import matplotlib.pyplot as plt
+
+    from nlosnet.io.outputs import PNG_RUN_KEY
 
     if title:
         fig.suptitle(title)
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format="png")
+        fig.savefig(tmp, dpi=dpi, format="png",
+                    metadata={PNG_RUN_KEY: json.dumps(run)} if run else None)
     plt.close(fig)
     return path
 
@@ -38,7 +45,7 @@ def _extent_xy(grid: np.ndarray) -> list[float]:
 
 def reconstruction_figure(path, volume: np.ndarray, z: np.ndarray, depth: np.ndarray,
                           albedo: np.ndarray, mask: np.ndarray, sensor_grid: np.ndarray, *,
-                          title: str = "", dpi: int = 110) -> Path:
+                          title: str = "", dpi: int = 110, run: dict | None = None) -> Path:
     """Write a PNG of a reconstruction.
 
     Parameters
@@ -88,12 +95,12 @@ def reconstruction_figure(path, volume: np.ndarray, z: np.ndarray, depth: np.nda
            ylabel="y (m)")
     sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
     fig.colorbar(sm, ax=ax, shrink=0.8, label="depth z (m)")
-    return save_figure(fig, path, title, dpi)
+    return save_figure(fig, path, title, dpi, run)
 
 
 def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
                 sensor_grid: np.ndarray, z_range: tuple[float, float], *, title: str = "",
-                dpi: int = 110) -> Path:
+                dpi: int = 110, run: dict | None = None) -> Path:
     """Write a PNG of three maps: depth (dim off the mask), albedo and the mask.
 
     For reconstructions without a volume (the learned models). ``depth``, ``albedo``,
@@ -121,4 +128,26 @@ def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
     axes[2].imshow(m, origin="lower", extent=ext, cmap="gray", vmin=0, vmax=1)
     for ax, t in zip(axes, ("depth (dim = off mask)", "albedo", "mask"), strict=True):
         ax.set(title=t, xlabel="x (m)", ylabel="y (m)")
-    return save_figure(fig, path, title, dpi)
+    return save_figure(fig, path, title, dpi, run)
+
+
+def figure_of_reconstruction(path, rec: dict, *, title: str = "", run: dict | None = None
+                             ) -> Path:
+    """The figure of a reconstruction file read back (:func:`nlosnet.io.recon.
+    read_reconstruction`): :func:`reconstruction_figure` when it stores its volume, else
+    :func:`maps_figure`, on the wall positions the file stores (``sensor_grid_xyz``); a
+    file without them is drawn on a grid of unit spacing centred on the wall's origin."""
+    depth, albedo, mask = rec["depth"], rec["albedo"], rec["mask"]
+    h, w = depth.shape
+    grid = rec.get("sensor_grid_xyz")
+    if grid is None or grid.shape != (h, w, 3):
+        grid = np.zeros((h, w, 3))
+        grid[..., 0], grid[..., 1] = np.meshgrid(np.arange(w) - (w - 1) / 2,
+                                                 np.arange(h) - (h - 1) / 2)
+    if "volume" in rec and "volume_z" in rec and rec["volume"].shape[1:] == depth.shape:
+        return reconstruction_figure(path, rec["volume"], rec["volume_z"], depth, albedo, mask,
+                                     grid, title=title, run=run)
+    zr = (float(depth[mask].min()), float(depth[mask].max())) if mask.any() else (0.0, 1.0)
+    if zr[1] <= zr[0]:
+        zr = (zr[0], zr[0] + 1e-3)
+    return maps_figure(path, depth, albedo, mask, grid, zr, title=title, run=run)

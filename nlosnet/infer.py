@@ -7,7 +7,7 @@ to the model's geometry (crop the time window, sum bins, sum scan-point blocks) 
 it did; anything else is refused with a :class:`~nlosnet.errors.CaptureError` that names the
 field. :func:`infer_files` runs a model over files, folders and globs and writes one
 reconstruction file per capture, ``DIR/<capture stem>.h5``, on the capture's own sensor grid
-(conventions.md).
+(``docs/concepts.md``).
 """
 
 from __future__ import annotations
@@ -69,6 +69,22 @@ def read_sidecar(path) -> dict:
     return data
 
 
+def _refuse_non_onnx(path: Path) -> None:
+    """A clear error for a model file that is not ONNX: a torch checkpoint (a zip archive,
+    or a ``.pt`` / ``.pth`` / ``.ckpt`` name) or an HDF5 capture given by mistake."""
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    hint = (f"infer runs an exported ONNX model (MODEL.onnx with MODEL.onnx.json beside "
+            f"it); `nlosnet export {path} --out {path.with_suffix('.onnx')}` makes one from "
+            f"a checkpoint")
+    if head.startswith(b"PK\x03\x04") or path.suffix.lower() in (".pt", ".pth", ".ckpt"):
+        raise ModelFileError(f"{path}: a torch checkpoint, not an ONNX model; {hint}")
+    if head.startswith(b"\x89HDF"):
+        raise ModelFileError(f"{path}: an HDF5 file (a capture?), not an ONNX model; the "
+                             f"model comes first: nlosnet infer MODEL.onnx CAPTURES ... "
+                             f"--out DIR")
+
+
 class OnnxModel:
     """An exported model in an onnxruntime session.
 
@@ -96,6 +112,7 @@ class OnnxModel:
         size = self.path.stat().st_size
         if size > MAX_MODEL_BYTES:
             raise ModelFileError(f"{self.path}: {size} bytes, larger than the 1 GiB limit")
+        _refuse_non_onnx(self.path)
         self.sidecar = read_sidecar(self.path)
         digest = sha256_file(self.path)
         if digest != self.sidecar["sha256"]:
@@ -330,19 +347,37 @@ class InferError(NlosError):
 
 
 def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = False,
-                progress: bool = True) -> list[dict]:
+                progress: bool = True, overwrite: bool = False) -> list[dict]:
     """Run ``model`` over captures and write ``out/<stem>.h5`` (and ``.png``) for each.
+
+    Every output is checked before the first capture runs (:mod:`nlosnet.io.outputs`): none
+    may be an input, and one that holds another run's result (another model or capture) is
+    refused unless ``overwrite``. The folder ``out`` is made when the first file is
+    written, so a run whose captures are all refused leaves no empty folder.
 
     Returns one record per capture: ``capture``, ``output``, ``steps`` (what was done to fit
     it), ``runtime_s`` (the onnxruntime call's wall time per capture of its batch). A capture
     that cannot be read or fitted is skipped, the others are written, and then
     :class:`InferError` lists the refused ones (with the records of those written).
     """
+    from nlosnet.io.outputs import check_paths, claim
+
     if int(batch) < 1:
         raise NlosError(f"--batch: expected >= 1, got {batch}")
     items = expand_inputs(specs)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    inputs = {"MODEL": model.path,
+              **{f"CAPTURES[{i}]": p for i, p in enumerate(dict.fromkeys(it.path
+                                                                         for it in items))}}
+    check_paths({}, inputs, folders={"--out": out})
+    for it in items:
+        run = _run_of(model, it)
+        files = {"--out": out / f"{it.stem}.h5", "--png": out / f"{it.stem}.png" if png
+                 else None}
+        check_paths(files, inputs)
+        for label, path in files.items():
+            if path is not None:
+                claim(path, run, overwrite=overwrite, label=label)
     records: list[dict] = []
     refused: list[str] = []
     bar = progress_bar(len(items), progress, "infer")
@@ -381,6 +416,14 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
     return records
 
 
+def _run_of(model: OnnxModel, it: Item) -> dict:
+    """The run record of one capture's output: the model (its sha256) and the capture."""
+    from nlosnet.io.outputs import run_record
+
+    return run_record("infer", model_sha256=model.sidecar["sha256"],
+                      capture=str(it.path.resolve()), index=it.index)
+
+
 def _write_one(model, it, cap, fit, res, dt, out, png) -> dict:
     from nlosnet.io.recon import write_reconstruction
 
@@ -392,9 +435,9 @@ def _write_one(model, it, cap, fit, res, dt, out, png) -> dict:
     meta = {"model": model.name, "model_sha256": model.sidecar["sha256"],
             "family": model.sidecar["family"], "capture": it.path.name,
             "capture_index": it.index, "capture_format": cap.metadata.get("format"),
-            "fitted": fit.steps}
+            "fitted": fit.steps, "run": _run_of(model, it)}
     write_reconstruction(path, depth, mask, albedo, method=f"onnx:{model.name}",
-                         runtime_s=dt, metadata=meta)
+                         runtime_s=dt, metadata=meta, sensor_grid=cap.sensor_grid_xyz)
     rec = {"capture": str(it.path), "index": it.index, "output": str(path),
            "steps": fit.steps, "runtime_s": dt}
     if png:
@@ -403,5 +446,6 @@ def _write_one(model, it, cap, fit, res, dt, out, png) -> dict:
         rec["png"] = str(maps_figure(out / f"{it.stem}.png", depth, albedo, mask,
                                      cap.sensor_grid_xyz, (model.geometry.z_min,
                                                            model.geometry.z_max),
-                                     title=f"{it.stem}: {model.name} ({dt * 1e3:.1f} ms)"))
+                                     title=f"{it.stem}: {model.name} ({dt * 1e3:.1f} ms)",
+                                     run=meta["run"]))
     return rec

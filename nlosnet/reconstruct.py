@@ -6,8 +6,10 @@ maps on the capture's own sensor grid:
 
 - direct light gated: bins whose path is shorter than ``metadata['direct_light_path_m']``
   (recorded by the Stanford reader: its first 600 native bins) are dropped;
-- depth range: from the gate (or the capture's hidden-volume bounds) to the farthest depth
-  the time window reaches, unless given;
+- depth range: the capture's hidden-volume bounds when it records them; otherwise from the
+  nearest depth the signal's earliest return allows (less a margin of the timing response;
+  never nearer than the direct-light gate) to the farthest depth its latest return, or the
+  time window, reaches (``docs/concepts.md``, "Defaults");
 - long windows are binned in time so that at most ``max_bins`` bins remain (the Stanford
   captures' 4 ps bins become 12 ps);
 - radiometry from ``metadata['radiometry']`` (``'retroreflective'`` for the Stanford
@@ -15,14 +17,21 @@ maps on the capture's own sensor grid:
 - the signal's support in time is estimated from the counts summed over scan points
   (:func:`signal_support`): without known hidden-volume bounds the depth range ends where
   the latest return can come from, and a constant per-point background (ambient light, dark
-  counts), measured on the bins outside the support, is subtracted.
+  counts), measured on the bins outside the support, is subtracted;
+- a capture with no time structure (all zeros, or the same count in every bin) holds no
+  object: the result has an empty mask and ``metadata['no_signal']`` says why.
+
+:func:`default_method` picks the method when none is given: the fastest one accurate for
+the capture's kind.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +46,57 @@ ITERATIVE = ("cgls", "sart", "admm")  # the solvers of the linear model (issue 8
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *ITERATIVE)
 DEFAULT_MAX_BINS = 512
 DEFAULT_MASK_FRACTION = 0.25
+VOXEL_METHODS = ("bp", "fbp", "pf")  # the full three-bounce geometry, any kind
+
+
+def moveout_methods(kind: str) -> tuple[str, ...]:
+    """The methods that see a capture of ``kind`` through normal moveout (a virtual confocal
+    scan at the laser-sensor midpoints): ``lct`` and ``fk`` for single-laser captures, all
+    but the voxel methods for exhaustive ones (``baselines.methods.Reconstructor``)."""
+    if kind == "confocal":
+        return ()
+    if kind == "single_laser":
+        return ("lct", "fk")
+    return tuple(m for m in METHODS if m not in VOXEL_METHODS)
+
+
+def default_method(capture: Capture) -> tuple[str, str]:
+    """The method ``reconstruct`` uses when none is given, and why.
+
+    The fastest method that is accurate for the capture's kind, as measured: confocal
+    captures get the LCT (on the default configuration's test split it has the lowest depth
+    error of the classical methods, the model card's table, and is among the fastest);
+    single-laser captures get the fast phasor-field RSD (``bench/bench_near_range.py --kind
+    single_laser``: 47.5 mm mean depth RMSE against 72.6 for ``pf`` and 298 for the LCT
+    through moveout, in 0.45 s); exhaustive captures get phasor-field back-projection
+    (``pf``), which uses every laser-sensor pair through the full geometry where the others
+    see them through moveout.
+
+    Returns
+    -------
+    (str, str)
+        The method and a one-line reason.
+    """
+    if capture.kind == "confocal":
+        return "lct", ("confocal capture: the light-cone transform is the most accurate "
+                       "classical method on confocal scans and among the fastest")
+    if capture.kind == "single_laser":
+        return "rsd", ("single-laser capture: the phasor-field RSD is the most accurate "
+                       "classical method on single-laser scans and among the fastest, using "
+                       "the whole scan")
+    return "pf", ("exhaustive capture: phasor-field back-projection uses every laser-sensor "
+                  "pair through the full three-bounce geometry")
+
+
+def moveout_warning(capture: Capture, method: str) -> str | None:
+    """Why ``method`` sees only part of a non-confocal capture (``None`` when it does not)."""
+    if method not in moveout_methods(capture.kind):
+        return None
+    whole = [m for m in METHODS if m not in moveout_methods(capture.kind)]
+    return (f"{method} on a {capture.kind.replace('_', '-')} capture: normal moveout turns it "
+            f"into a virtual confocal scan at the laser-sensor midpoints, so only the hidden "
+            f"region in front of those midpoints is imaged; {', '.join(whole)} use the whole "
+            f"scan")
 
 
 @dataclass
@@ -65,6 +125,19 @@ def scan_of(capture: Capture):
                 capture.delta_t, capture.t_start, capture.n_bins, lg)
 
 
+@contextlib.contextmanager
+def quiet_log() -> Iterator[None]:
+    """Silence this module's one INFO line per reconstruction for a block (evaluations and
+    stress tests run thousands); ``-vv`` (DEBUG) keeps them. The level is restored after."""
+    level = log.level
+    if not log.isEnabledFor(logging.DEBUG):
+        log.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
 @dataclass
 class Support:
     """Where a capture's signal lies in time, and its background.
@@ -78,12 +151,17 @@ class Support:
         the bins outside ``[k0, k1)``; ``None`` when too few bins lie outside.
     level : float
         Background of the counts summed over scan points, per bin.
+    found : bool
+        Whether any bin holds signal above the background; ``False`` for a capture with no
+        time structure (all zeros, or the same count in every bin), whose support is then
+        the whole window.
     """
 
     k0: int
     k1: int
     background: np.ndarray | None
     level: float
+    found: bool = True
 
 
 def signal_support(capture: Capture, sigmas: float = 6.0, rel: float = 0.01) -> Support:
@@ -107,7 +185,7 @@ def signal_support(capture: Capture, sigmas: float = 6.0, rel: float = 0.01) -> 
     thresh = level + max(sigmas * sd, rel * (hs.max() - level))
     above = np.nonzero(hs > thresh)[0]
     if above.size == 0:
-        return Support(0, t, None, level)
+        return Support(0, t, None, level, found=False)
     k0, k1 = max(0, int(above[0]) - 2 * w), min(t, int(above[-1]) + 1 + 2 * w)
     flat = np.nonzero(hs <= level + 3 * sd + 1e-9 * max(level, 1.0))[0]
     flat = flat[(flat < k0) | (flat >= k1)]
@@ -117,10 +195,25 @@ def signal_support(capture: Capture, sigmas: float = 6.0, rel: float = 0.01) -> 
     return Support(k0, k1, bg, level)
 
 
+def timing_margin(capture: Capture) -> float:
+    """Path (m) by which the depth range's near end stays short of the earliest return: the
+    system's timing response (``metadata['timing_fwhm_m']`` when the capture records it)
+    and at least four bins, which the temporal filters of the phasor methods need before
+    the first return (``bench/bench_near_range.py``: with two, RSD lost 2 mm of depth RMSE
+    on 36 scenes; with four it is within 0.3 mm of the range from the wall)."""
+    fwhm = capture.metadata.get("timing_fwhm_m")
+    fwhm = float(fwhm) if isinstance(fwhm, int | float) and math.isfinite(fwhm) else 0.0
+    return max(fwhm, 4 * capture.delta_t)
+
+
 def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = None,
-            max_bins: int = DEFAULT_MAX_BINS, subtract_background: bool = True
+            max_bins: int = DEFAULT_MAX_BINS, subtract_background: bool = True,
+            near_from_support: bool = True
             ) -> tuple[Capture, tuple[float, float], dict, np.ndarray | None]:
     """Gate direct light, choose the depth range, measure the background, bin long windows.
+
+    ``near_from_support=False`` starts the depth range at the wall (or the gate) instead of
+    at the earliest return, as before that default (kept for ``bench/bench_near_range.py``).
 
     Returns
     -------
@@ -148,6 +241,15 @@ def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = No
     except ValueError as exc:
         raise CaptureError(str(exc), file=capture.source, field="transient") from None
     support = signal_support(cap)
+    notes["signal_found"] = bool(support.found)
+    if (near_from_support and zmin is None and vb is None and support.found
+            and support.k0 > 0):
+        # nothing returns before the support's start: no voxel nearer than it can answer
+        path0 = cap.t_start + support.k0 * cap.delta_t - timing_margin(cap)
+        near = scan.nearest_depth(path0)
+        if near > lo:
+            notes["zmin_from_signal_support"] = near
+            lo = near
     if zmax is not None:
         hi = float(zmax)
     elif vb is not None:
@@ -187,7 +289,7 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
                         dtype: str = "float32", device: str = "cpu",
                         mask_fraction: float = DEFAULT_MASK_FRACTION,
                         max_bins: int = DEFAULT_MAX_BINS, subtract_background: bool = True,
-                        **options) -> Result:
+                        near_from_support: bool = True, **options) -> Result:
     """Reconstruct a capture with one classical method.
 
     Parameters
@@ -208,6 +310,9 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
         Longest time window reconstructed without binning.
     subtract_background : bool
         Subtract the per-point background measured outside the signal's support.
+    near_from_support : bool
+        Start the depth range at the nearest depth the earliest return allows when the
+        capture records no hidden-volume bounds (default); ``False``: at the wall.
     **options
         Method options (:class:`baselines.methods.Reconstructor`).
 
@@ -228,7 +333,9 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
     if dtype not in ("float32", "float64"):
         raise CaptureError(f"dtype must be float32 or float64, got {dtype!r}", field="dtype")
     cap, z_range, notes, background = prepare(capture, zmin, zmax, max_bins,
-                                              subtract_background)
+                                              subtract_background, near_from_support)
+    if not notes["signal_found"]:
+        return _no_signal(capture, cap, method, z_range, depth_planes, notes)
     tdtype = getattr(torch, dtype)
     tau = cap.to_tensor(device=device, dtype=tdtype, batch=True)
     if background is not None:
@@ -258,7 +365,30 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
                   vol[0].cpu().numpy().astype(np.float32), rec.z.cpu().numpy(), runtime, notes)
 
 
-def write_result(path, result: Result, *, with_volume: bool = True, extra: dict | None = None):
+def _no_signal(capture: Capture, cap: Capture, method: str, z_range, depth_planes,
+               notes: dict) -> Result:
+    """The result of a capture with no time structure: no object, an empty mask.
+
+    Every method would turn a flat histogram into structure (the LCT's mask covered 804 of
+    1024 pixels of a uniform capture); without a return above the background there is
+    nothing to place, exactly as for an all-zero capture.
+    """
+    n = int(depth_planes or 2)
+    z = np.linspace(z_range[0], z_range[1], n).astype(np.float64)
+    shape = cap.grid_shape
+    total = float(np.asarray(capture.transient, np.float64).sum())
+    what = ("no counts" if total == 0 else
+            "no time structure (every time bin holds the same counts)")
+    notes.update({"no_signal": f"{what}: no return above the background, so no object",
+                  "kind": capture.kind, "depth_planes": n})
+    log.debug("%s: %s; the mask is empty", capture.source or "capture", notes["no_signal"])
+    zeros = np.zeros(shape, np.float32)
+    return Result(method, zeros, zeros.copy(), np.zeros(shape, bool),
+                  np.zeros((n, *shape), np.float32), z, 0.0, notes)
+
+
+def write_result(path, result: Result, *, with_volume: bool = True, extra: dict | None = None,
+                 sensor_grid=None):
     """Write a :class:`Result` as a reconstruction file (``nlosnet.io.recon``)."""
     from nlosnet.io.recon import write_reconstruction
 
@@ -268,4 +398,5 @@ def write_result(path, result: Result, *, with_volume: bool = True, extra: dict 
     return write_reconstruction(path, result.depth, result.mask, result.albedo,
                                 method=result.method, runtime_s=result.runtime_s,
                                 volume=result.volume if with_volume else None,
-                                volume_z=result.z if with_volume else None, metadata=meta)
+                                volume_z=result.z if with_volume else None, metadata=meta,
+                                sensor_grid=sensor_grid)

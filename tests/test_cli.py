@@ -178,7 +178,7 @@ def _check_recon(path, png, method, shape):
                                         ("stanford_scene", "fbp"), ("stanford_scene", "pf")])
 def test_reconstruct_every_format(files, tmp_path, fmt, method):
     out, png = tmp_path / "recon.h5", tmp_path / "recon.png"
-    proc = run("reconstruct", files[fmt], "--method", method, "--out", out, "--png", png,
+    proc = run("reconstruct", files[fmt], "--method", method, "--out", out, "--png",
                check=True)
     assert f"{method} in" in proc.stdout and str(out) in proc.stdout
     cap = read_capture(files[fmt])
@@ -201,7 +201,7 @@ def test_reconstruct_every_method_finds_the_scatterer(tmp_path, method):
     write_capture(src, cap)
     out, png = tmp_path / f"{method}.h5", tmp_path / f"{method}.png"
     assert main(["-q", "reconstruct", str(src), "--method", method, "--out", str(out),
-                 "--png", str(png), "--dtype", "float64", "--zmin", "0.25"]) == 0
+                 "--png", "--dtype", "float64", "--zmin", "0.25"]) == 0
     rec = _check_recon(out, png, method, (11, 12))
     iy, ix = np.unravel_index(np.argmax(rec["albedo"]), rec["albedo"].shape)
     x, y = cap.sensor_grid_xyz[iy, ix, :2]

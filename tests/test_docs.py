@@ -1,5 +1,6 @@
 """The documentation builds with no warnings, and every example runs and writes its figure."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -74,3 +75,32 @@ def test_quickstart_commands_run_as_written(tmp_path):
         assert proc.returncode == 0, (cmd, proc.stdout[-1500:], proc.stderr[-1500:])
     assert (root / "report" / "report.html").exists()
     assert (root / "recon" / "default_scene.h5").exists()
+
+
+def _doc_numbers():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("doc_numbers", REPO / "bench" /
+                                                  "doc_numbers.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_quoted_numbers_come_from_the_numbers_file():
+    """Every marked number on a page equals docs/numbers.json, which equals what the shipped
+    card's test table gives (``python bench/doc_numbers.py`` rewrites both)."""
+    assert _doc_numbers().stale() == []
+
+
+def test_choose_page_quotes_only_marked_numbers():
+    """choose.md once quoted the model at 57 mm and f-k at 98 mm where other pages said 43.9
+    and 88.2: a measured number (mm, ms, x) on it must come through a mark."""
+    import re
+
+    mod = _doc_numbers()
+    text = mod.MARK.sub("", (REPO / "docs" / "howto" / "choose.md").read_text())
+    loose = re.findall(r"\b\d+(?:\.\d+)?(?:\s*(?:mm|ms)\b|x\b|×)", text)
+    assert loose == []
+    nums = json.loads((REPO / "docs" / "numbers.json").read_text())
+    assert "model.rmse_mm.1e4" in nums and nums["model.rmse_mm.1e4"] < nums["lct.rmse_mm.1e4"]

@@ -374,3 +374,74 @@ def test_size_limit(tmp_path, monkeypatch):
     monkeypatch.setattr("nlosnet.io.h5util.MAX_ELEMENTS", 100)
     with pytest.raises(CaptureError, match="limit"):
         read_capture(p)
+
+
+# ----------------------------------------------------------------- MATLAB v5 without scipy
+@pytest.mark.parametrize("compress", [False, True])
+def test_mat5_reader_matches_scipy(tmp_path, compress):
+    """nlosnet.io.mat5 gives what scipy.io.loadmat gives (shape, stored type, values) for
+    the numeric classes, compressed (v7) or not (v6); other classes are skipped."""
+    import scipy.io
+
+    from nlosnet.io.mat5 import loadmat
+
+    rng = np.random.default_rng(0)
+    data = {"d": rng.random((2, 3, 4)), "f": rng.random((5, 7)).astype(np.float32),
+            "u": rng.integers(0, 60000, (4, 3, 9)).astype(np.uint16),
+            "i": rng.integers(-9, 9, (3,)).astype(np.int64), "s": np.array([[2.5]]),
+            "c": np.array([1 + 2j, 3 - 1j]), "b": np.array([True, False, True]),
+            "text": "not numeric", "cell": np.array([[1, 2], [3]], dtype=object)}
+    path = tmp_path / "m.mat"
+    scipy.io.savemat(path, data, do_compression=compress)
+    ours, ref = loadmat(path), scipy.io.loadmat(path)
+    assert set(ours) == {"d", "f", "u", "i", "s", "c", "b"}
+    for k, v in ours.items():
+        want = ref[k].astype(bool) if k == "b" else ref[k]
+        assert v.shape == want.shape and v.dtype == want.dtype, k
+        np.testing.assert_array_equal(v, want, err_msg=k)
+    assert set(loadmat(path, variable_names=["u"])) == {"u"}
+
+
+def test_mat5_reader_refuses_truncated_and_oversized_files(tmp_path, monkeypatch):
+    import scipy.io
+
+    from nlosnet.io import mat5
+
+    path = tmp_path / "m.mat"
+    scipy.io.savemat(path, {"rect_data": np.ones((8, 8, 64))}, do_compression=False)
+    cut = tmp_path / "cut.mat"
+    cut.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(CaptureError, match="truncated"):
+        mat5.loadmat(cut)
+    monkeypatch.setattr(mat5, "MAX_ELEMENTS", 100)
+    with pytest.raises(CaptureError, match="rect_data.*limit"):
+        mat5.loadmat(path)
+    junk = tmp_path / "x.mat"
+    junk.write_bytes(b"not a mat file" * 20)
+    with pytest.raises(CaptureError, match="MATLAB v5"):
+        mat5.loadmat(junk)
+
+
+def test_stanford_v5_reads_without_scipy(tmp_path):
+    """The torch-free install (docs/howto/deploy.md) has no scipy: a Stanford v5 capture
+    must still read, and give the transient that was written."""
+    import subprocess
+    import sys
+
+    from nlosnet.capture import Capture
+    from nlosnet.grids import wall_grid
+
+    tr = np.random.default_rng(0).integers(0, 9, (30, 6, 6)).astype(np.uint16)
+    path = tmp_path / "s.mat"
+    write_stanford(path, Capture(transient=tr, kind="confocal",
+                                 sensor_grid_xyz=wall_grid(0.5, 6), delta_t=1.2e-3))
+    code = ("import sys; sys.modules['scipy'] = None\n"
+            "from nlosnet.io import read_capture\n"
+            f"c = read_capture({str(path)!r})\n"
+            "import numpy as np; np.save(sys.argv[1], c.transient)\n")
+    out = tmp_path / "t.npy"
+    proc = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    np.testing.assert_array_equal(np.load(out), read_capture(path).transient)
+    np.testing.assert_array_equal(np.load(out), tr)

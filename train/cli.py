@@ -12,7 +12,8 @@ def cmd_train(args) -> int:
     from train.loop import train
 
     cfg = load(args.config, args.overrides)
-    best = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    best = train(cfg, args.out, resume=args.resume, progress=not args.no_progress,
+                 overwrite=args.overwrite)
     if best:
         print(f"train: {args.out}: best epoch {best['epoch']}, val loss {best['val_loss']:.4f}, "
               f"depth RMSE {1000 * best['val_depth_rmse_m']:.1f} mm, mask IoU "
@@ -28,7 +29,12 @@ def register(sub) -> None:
                                    "key.sub=value overrides.")
     p.add_argument("--config", help="config YAML (see train/config.py)")
     p.add_argument("overrides", nargs="*", help="key.sub=value overrides, e.g. optim.lr=1e-3")
-    p.add_argument("--out", required=True, help="run folder")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--out", required=True, help="run folder (made once the data are read)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run of the same config in OUT from OUT/last.pt")
+    p.add_argument("--overwrite", action="store_true",
+                   help="discard the run in OUT (its checkpoints, metrics and exported "
+                        "models) and start afresh")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bars (tqdm on stderr)")
     p.set_defaults(func=cmd_train)

@@ -8,6 +8,12 @@ Checkpoints are taken at epoch ends; data order and noise come from ``(seed, epo
 so ``--resume`` after a kill repeats the interrupted epoch exactly as an uninterrupted run
 would. Under ``torchrun`` (``WORLD_SIZE > 1``) the model is wrapped in
 ``DistributedDataParallel`` with the gloo backend and each rank takes every N-th batch.
+
+A run folder belongs to one config (:func:`claim_run_folder`; the time budget, patience and
+threads aside): ``--out`` holding a run of another config is refused, with or without
+``--resume``, and one holding a run of the same config is continued with ``--resume``;
+``--overwrite`` discards the old run's files (its exported ``*.onnx`` too) first. The folder
+is made once the data files have been read.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import torch.nn.functional as F
 from train.data import DatasetArrays, PreparedCache, batches
 
 log = logging.getLogger(__name__)
+RUN_FILES = ("config.yaml", "metrics.csv", "best.pt", "last.pt", "best.json", "last.json")
 METRIC_FIELDS = ("epoch", "train_loss", "val_loss", "val_depth_rmse_m", "val_depth_mae_m",
                  "val_mask_iou", "val_albedo_psnr_db", "lr", "seconds")
 
@@ -248,8 +255,106 @@ def fit_horizon(epochs: int, budget_s: float, elapsed_s: float, epoch_s: float,
     return int(max(1, min(int(epochs), 1 + more)))
 
 
-def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dict:
-    """Train one model; returns the best validation metrics."""
+def _flat(d, prefix: str = "") -> dict:
+    out = {}
+    for k, v in (d or {}).items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+RUN_LENGTH_KEYS = ("threads", "optim.time_budget_min", "optim.patience")
+"""Config keys that say how long or on how many threads a run goes, not what it computes:
+a run may be resumed with other values of them (a longer budget, say)."""
+
+
+def run_identity(cfg: dict) -> dict:
+    """The flattened config without :data:`RUN_LENGTH_KEYS`: what makes two runs the same."""
+    flat = _flat(json.loads(json.dumps(cfg)))
+    return {k: v for k, v in flat.items() if k not in RUN_LENGTH_KEYS}
+
+
+def run_files(out: Path) -> list[Path]:
+    """The files of a run in ``out``: :data:`RUN_FILES` and exported ``*.onnx`` (+ sidecar)."""
+    if not out.is_dir():
+        return []
+    found = [out / f for f in RUN_FILES if (out / f).exists()]
+    found += sorted(p for p in out.iterdir() if p.name.endswith((".onnx", ".onnx.json")))
+    return found
+
+
+def claim_run_folder(out, cfg: dict, *, resume: bool, overwrite: bool) -> str:
+    """Check, before any work, that ``out`` may hold this run (module docstring).
+
+    Returns
+    -------
+    str
+        ``'new'`` (nothing there, or discarded with ``overwrite``) or ``'resume'``.
+
+    Raises
+    ------
+    nlosnet.io.outputs.OutputError
+        ``out`` is a file, or holds a run of another config, or holds a run of this config
+        and neither ``resume`` nor ``overwrite`` is given: says what is there and which
+        flag to pass.
+    """
+    import yaml
+
+    from nlosnet.io.outputs import OutputError, check_paths
+
+    out = Path(out)
+    data = {}
+    for k in ("train", "val"):
+        files = cfg["data"].get(k)
+        for i, p in enumerate(files if isinstance(files, list) else [files]):
+            data[f"data.{k}[{i}]"] = p
+    check_paths({}, data, folders={"--out": out})
+    present = run_files(out)
+    if not present:
+        return "new"
+    old = None
+    if (out / "config.yaml").is_file() and (out / "config.yaml").stat().st_size < 1 << 20:
+        try:
+            old = yaml.safe_load((out / "config.yaml").read_text())
+        except yaml.YAMLError:
+            old = None
+    epoch = None
+    if (out / "last.json").is_file():
+        try:
+            epoch = json.loads((out / "last.json").read_text()).get("epoch")
+        except ValueError:
+            pass
+    at = f", after epoch {epoch}" if epoch is not None else ""
+    if isinstance(old, dict) and run_identity(old) == run_identity(cfg):
+        if resume:
+            return "resume"
+        what, flag = f"a run of this config{at}", "pass --resume to continue it"
+    else:
+        fo, fn = run_identity(old if isinstance(old, dict) else {}), run_identity(cfg)
+        diff = sorted(k for k in set(fo) | set(fn) if fo.get(k) != fn.get(k))
+        shown = ", ".join(diff[:5]) + (" ..." if len(diff) > 5 else "")
+        what = (f"a run of another config (differs in {shown}){at}" if isinstance(old, dict)
+                else f"files of a run without a readable config.yaml "
+                     f"({', '.join(p.name for p in present[:4])})")
+        flag = "--resume continues only a run of the same config"
+    if not overwrite:
+        raise OutputError(f"--out {out}: holds {what}; {flag}; pass --overwrite to discard "
+                          f"it and start afresh, or choose another --out")
+    for p in present:
+        log.info("%s: removing %s of the previous run (--overwrite)", out, p.name)
+        p.unlink()
+    return "new"
+
+
+def train(cfg: dict, out, *, resume: bool = False, progress: bool = True,
+          overwrite: bool = False) -> dict:
+    """Train one model; returns the best validation metrics.
+
+    ``out`` is claimed first (:func:`claim_run_folder`: ``resume`` continues a run of the
+    same config, ``overwrite`` discards another one); it is made once the data are read.
+    """
     import yaml
     from tqdm import tqdm
 
@@ -257,8 +362,8 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
 
     rank, world = _dist()
     out = Path(out)
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
+    mode = claim_run_folder(out, cfg, resume=resume, overwrite=overwrite and rank == 0)
+    resume = mode == "resume"
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg["threads"]))
     seed = int(cfg["seed"])
@@ -266,6 +371,8 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True) -> dic
     resampled = cfg["data"]["photons"] is not None
     tr_data = DatasetArrays(cfg["data"]["train"], noisy=not resampled)
     va_data = DatasetArrays(cfg["data"]["val"])
+    if rank == 0:  # only now that the data are there: a failed start leaves no empty folder
+        out.mkdir(parents=True, exist_ok=True)
     geom = geometry_of(tr_data)
     model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
     nhwc = bool(cfg["optim"].get("channels_last"))

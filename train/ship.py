@@ -49,7 +49,7 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
     if onnx:
         from nlosnet.export import export_onnx
 
-        export_onnx(ZOO / f"{name}.pt", ZOO / f"{name}.onnx")
+        export_onnx(ZOO / f"{name}.pt", ZOO / f"{name}.onnx", overwrite=True)  # ship replaces
     return ZOO / f"{name}.pt"
 
 

@@ -85,15 +85,16 @@ def detect_format(path) -> str:
                        f"Stanford ('rect_data')", file=path)
 
 
-def read_capture(path, index: int = 0) -> Capture:
+def read_capture(path, index: int | None = None) -> Capture:
     """Read a capture in any supported format (detected from content).
 
     Parameters
     ----------
     path : path-like
         The file.
-    index : int
-        Sample to read when ``path`` is a dataset file.
+    index : int, optional
+        Sample to read when ``path`` is a dataset file (default 0); another file takes no
+        index other than 0.
 
     Returns
     -------
@@ -102,6 +103,10 @@ def read_capture(path, index: int = 0) -> Capture:
         recorded in ``metadata['format']``.
     """
     fmt = detect_format(path)
+    if fmt != "nlosnet-dataset" and index not in (None, 0):
+        raise CaptureError(f"a {fmt} file holds one capture; an index ({index}) applies to "
+                           f"dataset files only", file=path, field="index")
+    index = 0 if index is None else index
     if fmt == "nlosnet":
         cap = read_nlosnet_capture(path)
     elif fmt == "nlosnet-dataset":

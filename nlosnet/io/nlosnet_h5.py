@@ -243,6 +243,10 @@ def write_dataset(
         return w.finish(seeds=seeds, scene_specs=scene_specs, metadata=metadata)
 
 
+class SampleIndexError(CaptureError, IndexError):
+    """A sample index outside a dataset file's range (names the file and the range)."""
+
+
 class DatasetWriter:
     """Write a dataset file a block of samples at a time, atomically.
 
@@ -432,9 +436,18 @@ class DatasetFile:
     def close(self) -> None:
         self._h5.close()
 
+    def check_index(self, i: int) -> int:
+        """``i`` when it names a sample of this file, else :class:`SampleIndexError` with
+        the valid range (negative indices are refused: a sample's index is its name)."""
+        if isinstance(i, bool) or int(i) != i or not 0 <= i < self.n:
+            last = f"0 to {self.n - 1}" if self.n else "none: the file holds no samples"
+            raise SampleIndexError(f"expected a sample index from {last} (the file holds "
+                                   f"{self.n} samples), got {i}", file=self.path,
+                                   field="index")
+        return int(i)
+
     def _sample(self, name: str, i: int) -> np.ndarray:
-        if not 0 <= i < self.n:
-            raise IndexError(f"{self.path}: sample {i} out of range [0, {self.n})")
+        i = self.check_index(i)
         try:
             return self._h5[name][i]
         except (OSError, ValueError) as exc:

@@ -1,9 +1,11 @@
 """Reconstruction files: depth, mask and albedo maps on the capture's sensor grid.
 
 HDF5 with datasets ``depth``, ``mask``, ``albedo`` (each ``(H, W)``, image order, on the
-capture's own sensor grid at full resolution), optionally ``volume (Z, H, W)`` and
-``volume_z (Z,)``; attributes ``method``, ``runtime_s`` (wall time of the reconstruction
-itself, without file I/O), ``package_version`` and ``metadata`` (JSON). Written atomically.
+capture's own sensor grid at full resolution), optionally ``volume (Z, H, W)``,
+``volume_z (Z,)`` and the wall positions of the pixels ``sensor_grid_xyz (H, W, 3)``;
+attributes ``nlosnet_format = "reconstruction"``, ``method``, ``runtime_s`` (wall time of the
+reconstruction itself, without file I/O), ``package_version`` and ``metadata`` (JSON, with
+``run``, the run that made it: :mod:`nlosnet.io.outputs`). Written atomically.
 Ground-truth maps use the same layout with ``method = "ground_truth"``.
 """
 
@@ -23,7 +25,8 @@ MAPS = ("depth", "mask", "albedo")
 
 
 def write_reconstruction(path, depth, mask, albedo, *, method: str, runtime_s: float | None,
-                         volume=None, volume_z=None, metadata: dict | None = None) -> Path:
+                         volume=None, volume_z=None, metadata: dict | None = None,
+                         sensor_grid=None) -> Path:
     """Write a reconstruction file (see the module docstring); returns its path."""
     import h5py
 
@@ -39,6 +42,12 @@ def write_reconstruction(path, depth, mask, albedo, *, method: str, runtime_s: f
     path = Path(path)
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
         h5["depth"], h5["mask"], h5["albedo"] = depth, mask, albedo
+        if sensor_grid is not None:
+            grid = np.asarray(sensor_grid, np.float64)
+            if grid.shape != (*depth.shape, 3):
+                raise CaptureError(f"expected (H, W, 3) with (H, W) = {depth.shape}, got "
+                                   f"{grid.shape}", field="sensor_grid_xyz")
+            h5["sensor_grid_xyz"] = grid
         if volume is not None:
             vol = np.asarray(volume, np.float32)
             if vol.ndim != 3 or vol.shape[1:] != depth.shape:
@@ -47,6 +56,7 @@ def write_reconstruction(path, depth, mask, albedo, *, method: str, runtime_s: f
             h5.create_dataset("volume", data=vol, compression="gzip", compression_opts=4)
             if volume_z is not None:
                 h5["volume_z"] = np.asarray(volume_z, np.float64)
+        h5.attrs["nlosnet_format"] = "reconstruction"
         h5.attrs["method"] = method
         h5.attrs["runtime_s"] = float("nan") if runtime_s is None else float(runtime_s)
         h5.attrs["package_version"] = __version__
@@ -58,7 +68,7 @@ def read_reconstruction(path) -> dict:
     """Read a reconstruction file into a dict of arrays plus ``method``, ``runtime_s``."""
     with open_h5(path) as h5:
         out = {name: read_array(h5, name, path, ndim=(2,)) for name in MAPS}
-        for name in ("volume", "volume_z"):
+        for name in ("volume", "volume_z", "sensor_grid_xyz"):
             arr = read_array(h5, name, path, required=False)
             if arr is not None:
                 out[name] = arr
@@ -71,4 +81,47 @@ def read_reconstruction(path) -> dict:
             raise CaptureError(f"expected {shape} like 'depth', got {out[name].shape}",
                                file=path, field=name)
     out["mask"] = out["mask"].astype(bool)
+    return out
+
+
+def is_reconstruction(path) -> bool:
+    """Whether ``path`` is a reconstruction file (HDF5 with ``depth``, ``mask``, ``albedo``
+    and a ``method`` attribute); ``False`` for captures, datasets and other files."""
+    from nlosnet.io.h5util import sniff
+
+    p = Path(path)
+    if not p.is_file() or sniff(p) != "hdf5":
+        return False
+    import h5py
+
+    try:
+        with h5py.File(p, "r") as h5:
+            fmt = h5.attrs.get("nlosnet_format")
+            if fmt is not None:
+                return (fmt.decode() if isinstance(fmt, bytes) else str(fmt)) == \
+                    "reconstruction"
+            return all(k in h5 for k in MAPS) and "method" in h5.attrs
+    except OSError:
+        return False
+
+
+def summarise_reconstruction(rec: dict) -> dict:
+    """What ``nlosnet info`` prints of a reconstruction (:func:`read_reconstruction`'s
+    dict): method, capture, run time, map shape, mask size, depths and albedo on the mask,
+    the volume's shape and depth range, and any no-signal note."""
+    mask = rec["mask"]
+    meta = rec.get("metadata", {})
+    out = {"method": rec["method"], "capture": meta.get("capture"),
+           "runtime_s": None if not np.isfinite(rec["runtime_s"]) else rec["runtime_s"],
+           "shape": list(mask.shape), "pixels": int(mask.size),
+           "mask_pixels": int(mask.sum()),
+           "albedo_max": float(rec["albedo"].max()) if rec["albedo"].size else None,
+           "no_signal": meta.get("no_signal"), "default_method": meta.get("method_chosen")}
+    if mask.any():
+        d = rec["depth"][mask]
+        out["depth_m_on_mask"] = [float(d.min()), float(np.median(d)), float(d.max())]
+    if "volume" in rec:
+        out["volume_shape"] = list(rec["volume"].shape)
+        if "volume_z" in rec and rec["volume_z"].size:
+            out["volume_z_range_m"] = [float(rec["volume_z"][0]), float(rec["volume_z"][-1])]
     return out

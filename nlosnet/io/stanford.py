@@ -11,8 +11,8 @@ own display code, which flips the ``i`` axis before showing ``j`` down the rows.
 
 Time: bin width = 4 ps x c with **c = 3e8 m/s**, the value the authors binned and calibrated
 with (so depths agree with their reconstructions): ``delta_t = 1.2e-3`` m of path,
-``t_start = 0``. MATLAB v5 files are read with :func:`scipy.io.loadmat`; v7.3 files (HDF5) with
-h5py, where the axes come out reversed ``(T, j, i)``.
+``t_start = 0``. MATLAB v5 files are read with :func:`nlosnet.io.mat5.loadmat` (numpy and
+zlib: no scipy); v7.3 files (HDF5) with h5py, where the axes come out reversed ``(T, j, i)``.
 """
 
 from __future__ import annotations
@@ -43,14 +43,9 @@ def transient_to_rect(transient: np.ndarray) -> np.ndarray:
 
 
 def _load_mat5(path):
-    import scipy.io
+    from nlosnet.io.mat5 import loadmat
 
-    try:
-        mat = scipy.io.loadmat(path, variable_names=["rect_data", "width", "meas", "tofgrid"])
-    except Exception as exc:  # scipy raises many types on corrupt files
-        raise CaptureError(f"cannot be read as a MATLAB file (truncated or corrupt: {exc})",
-                           file=path) from None
-    return mat
+    return loadmat(path, variable_names=["rect_data", "width", "meas", "tofgrid"])
 
 
 def _load_mat73(path):
