@@ -102,9 +102,9 @@ def cmd_stress(args) -> int:
     files = ("stress.json", "stress.md", "stress.png")
     if out is not None:  # before any case runs: stress.json records the run of all three
         check_paths({f: out / f for f in files}, folders={"--out": out})
-        same = claim(out / "stress.json", run, overwrite=args.overwrite)
+        claim(out / "stress.json", run, overwrite=args.overwrite)
         others = [f for f in files[1:] if (out / f).exists()]
-        if others and not same and not args.overwrite and not (out / "stress.json").exists():
+        if others and not (out / "stress.json").exists() and not args.overwrite:
             raise OutputError(f"--out {out}: holds {', '.join(others)} of another run; pass "
                               f"--overwrite to replace them, or choose another --out")
     res = stress(args.methods, size=args.size, seed=args.seed, progress=not args.no_progress,

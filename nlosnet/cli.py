@@ -69,19 +69,13 @@ def format_summary(path: str, fmt: str, s: dict) -> str:
     return "\n".join(lines)
 
 
-def _is_reconstruction(path) -> bool:
-    from nlosnet.io.recon import is_reconstruction
-
-    return is_reconstruction(path)
-
-
 def cmd_info(args) -> int:
     from nlosnet.io import DatasetFile, detect_format, read_capture
+    from nlosnet.io.recon import is_reconstruction
 
-    png = getattr(args, "png", None)
-    if _is_reconstruction(args.file):
-        return _info_reconstruction(args, png)
-    if png:
+    if is_reconstruction(args.file):
+        return _info_reconstruction(args)
+    if args.png:
         raise NlosError(f"--png draws reconstruction files; {args.file} is a capture (use "
                         f"nlosnet reconstruct CAPTURE --out R.h5 --png)")
     fmt = detect_format(args.file)
@@ -111,7 +105,7 @@ def cmd_info(args) -> int:
     return 0
 
 
-def _info_reconstruction(args, png) -> int:
+def _info_reconstruction(args) -> int:
     """``nlosnet info`` of a reconstruction file: its maps in numbers, and with ``--png`` the
     figure ``reconstruct --png`` draws (front, top and depth views from the stored volume;
     the three maps when it stores none)."""
@@ -121,8 +115,8 @@ def _info_reconstruction(args, png) -> int:
     if args.index not in (None, 0):
         raise NlosError(f"{args.file}: a reconstruction file holds one result; --index "
                         f"applies to dataset files only")
+    png = Path(args.file).with_suffix(".png") if args.png else None
     if png:
-        png = Path(args.file).with_suffix(".png")
         check_paths({"--png": png}, {"file": args.file})
         run = run_record("info --png", file=str(Path(args.file).resolve()))
         claim(png, run, overwrite=args.overwrite, label="--png")
@@ -223,7 +217,7 @@ def cmd_demo(args) -> int:
           f"{cap_path}")
     print(f"demo: ground truth -> {out / 'default_scene_gt.h5'}")
     print()
-    status = cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=None, png=None,
+    status = cmd_info(argparse.Namespace(file=str(cap_path), json=False, index=None, png=False,
                                          overwrite=False))
     if not args.no_reconstruct:
         _demo_reconstruct(cap, out, depth, mask, run, args)

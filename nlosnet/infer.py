@@ -369,15 +369,15 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
     inputs = {"MODEL": model.path,
               **{f"CAPTURES[{i}]": p for i, p in enumerate(dict.fromkeys(it.path
                                                                          for it in items))}}
-    check_paths({}, inputs, folders={"--out": out})
+    files: list[tuple[str, Path, dict]] = []
     for it in items:
         run = _run_of(model, it)
-        files = {"--out": out / f"{it.stem}.h5", "--png": out / f"{it.stem}.png" if png
-                 else None}
-        check_paths(files, inputs)
-        for label, path in files.items():
-            if path is not None:
-                claim(path, run, overwrite=overwrite, label=label)
+        files.append(("--out", out / f"{it.stem}.h5", run))
+        if png:
+            files.append(("--png", out / f"{it.stem}.png", run))
+    check_paths([(label, path) for label, path, _ in files], inputs, folders={"--out": out})
+    for label, path, run in files:
+        claim(path, run, overwrite=overwrite, label=label)
     records: list[dict] = []
     refused: list[str] = []
     bar = progress_bar(len(items), progress, "infer")

@@ -285,13 +285,15 @@ def run_files(out: Path) -> list[Path]:
     return found
 
 
-def claim_run_folder(out, cfg: dict, *, resume: bool, overwrite: bool) -> str:
+def claim_run_folder(out, cfg: dict, *, resume: bool, overwrite: bool,
+                     remove: bool = True) -> str:
     """Check, before any work, that ``out`` may hold this run (module docstring).
 
     Returns
     -------
     str
-        ``'new'`` (nothing there, or discarded with ``overwrite``) or ``'resume'``.
+        ``'new'`` (nothing there, or discarded with ``overwrite``: the old files are
+        removed when ``remove``, which only one DDP process does) or ``'resume'``.
 
     Raises
     ------
@@ -342,9 +344,9 @@ def claim_run_folder(out, cfg: dict, *, resume: bool, overwrite: bool) -> str:
     if not overwrite:
         raise OutputError(f"--out {out}: holds {what}; {flag}; pass --overwrite to discard "
                           f"it and start afresh, or choose another --out")
-    for p in present:
+    for p in present if remove else ():
         log.info("%s: removing %s of the previous run (--overwrite)", out, p.name)
-        p.unlink()
+        p.unlink(missing_ok=True)
     return "new"
 
 
@@ -362,7 +364,7 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True,
 
     rank, world = _dist()
     out = Path(out)
-    mode = claim_run_folder(out, cfg, resume=resume, overwrite=overwrite and rank == 0)
+    mode = claim_run_folder(out, cfg, resume=resume, overwrite=overwrite, remove=rank == 0)
     resume = mode == "resume"
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg["threads"]))

@@ -19,7 +19,7 @@ import json
 import logging
 import os
 import struct
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from nlosnet.errors import NlosError
@@ -35,15 +35,20 @@ class OutputError(NlosError):
     """An output path that the command must not (or cannot) write; names the path."""
 
 
+def _keys(path: Path) -> list[tuple]:
+    """What identifies the file at ``path``: its resolved path, and its inode if it exists."""
+    keys: list[tuple] = [("path", str(path.resolve()))]
+    try:
+        st = path.stat()
+        keys.append(("inode", st.st_dev, st.st_ino))
+    except OSError:  # not there yet
+        pass
+    return keys
+
+
 def same_file(a, b) -> bool:
     """Whether two paths name one file: equal once resolved, or the same inode."""
-    a, b = Path(a), Path(b)
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # one of them does not exist
-        return False
+    return bool(set(_keys(Path(a))) & set(_keys(Path(b))))
 
 
 def _unwritable(path: Path) -> Path | None:
@@ -58,15 +63,16 @@ def _unwritable(path: Path) -> Path | None:
     return None
 
 
-def check_paths(outputs: Mapping[str, object], inputs: Mapping[str, object] | None = None,
-                *, folders: Mapping[str, object] | None = None) -> None:
+def check_paths(outputs: Mapping[str, object] | Sequence[tuple[str, object]],
+                inputs: Mapping[str, object] | None = None, *,
+                folders: Mapping[str, object] | None = None) -> None:
     """Refuse, before any work, outputs that would destroy an input or cannot be written.
 
     Parameters
     ----------
-    outputs : mapping of str to path-like or None
-        The files the command will write, by what they are (``'--out'``, ``'--png'``, ...);
-        ``None`` entries are skipped.
+    outputs : mapping of str to path-like or None, or sequence of (str, path-like) pairs
+        The files the command will write, by what they are (``'--out'``, ``'--png'``, ...;
+        pairs where several share a label); ``None`` entries are skipped.
     inputs : mapping of str to path-like or None, optional
         The files (or folders) it reads.
     folders : mapping of str to path-like or None, optional
@@ -78,29 +84,36 @@ def check_paths(outputs: Mapping[str, object], inputs: Mapping[str, object] | No
         Naming both paths where an output is an input or another output; naming the path
         where a file output is a folder, a folder output a file, or the parent folder is
         missing its write permission (or is a file).
+
+    Notes
+    -----
+    Files are told apart by resolved path and by inode (a hard link, ``./x`` or a symbolic
+    link name the same file), in time linear in the number of paths.
     """
-    outs = [(k, Path(v)) for k, v in outputs.items() if v is not None]
+    pairs = outputs.items() if isinstance(outputs, Mapping) else outputs
+    outs = [(k, Path(v)) for k, v in pairs if v is not None]
     dirs = [(k, Path(v)) for k, v in (folders or {}).items() if v is not None]
-    ins = [(k, Path(v)) for k, v in (inputs or {}).items() if v is not None]
-    for label, out in outs:
-        for ilabel, inp in ins:
-            if same_file(out, inp):
-                raise OutputError(f"{label} {out} is the input {ilabel} {inp}: refusing to "
-                                  f"overwrite an input; choose another {label}")
-    for i, (label, out) in enumerate(outs):
-        for label2, out2 in outs[i + 1:]:
-            if same_file(out, out2):
-                raise OutputError(f"{label} {out} and {label2} {out2} are the same file; "
-                                  f"give them different paths")
-        if out.is_dir():
+    seen: dict[tuple, tuple[str, Path, str]] = {}  # key -> (label, path, 'input'|'output')
+    for label, inp in ((k, Path(v)) for k, v in (inputs or {}).items() if v is not None):
+        for key in _keys(inp):
+            seen.setdefault(key, (label, inp, "input"))
+    for label, out, kind in [(k, p, "output") for k, p in outs] + \
+            [(k, p, "folder") for k, p in dirs]:
+        for key in _keys(out):
+            if key not in seen:
+                continue
+            other_label, other, other_kind = seen[key]
+            if other_kind == "input":
+                raise OutputError(f"{label} {out} is the input {other_label} {other}: "
+                                  f"refusing to overwrite an input; choose another {label}")
+            raise OutputError(f"{other_label} {other} and {label} {out} are the same file; "
+                              f"give them different paths")
+        for key in _keys(out):
+            seen[key] = (label, out, kind)
+        if kind == "output" and out.is_dir():
             raise OutputError(f"{label} {out}: is a folder; expected a file path")
-    for label, d in dirs:
-        if d.exists() and not d.is_dir():
-            raise OutputError(f"{label} {d}: is a file; expected a folder")
-        for ilabel, inp in ins:
-            if same_file(d, inp):
-                raise OutputError(f"{label} {d} is the input {ilabel} {inp}: choose another "
-                                  f"{label}")
+        if kind == "folder" and out.exists() and not out.is_dir():
+            raise OutputError(f"{label} {out}: is a file; expected a folder")
     for label, p in (*outs, *dirs):
         bad = _unwritable(p)
         if bad is not None:
