@@ -7,7 +7,7 @@
   response there); all are linear and differentiable.
 - The complex Morlet wavelet in time (Liu et al., Nature 572:620, 2019), which turns a
   transient into the phasor field at one central wavelength.
-- The detector's timing jitter: a Gaussian in path length (``conventions.md``: 60 ps FWHM,
+- The detector's timing jitter: a Gaussian in path length (``docs/concepts.md``: 60 ps FWHM,
   1.8 cm), integrated over each bin.
 """
 
@@ -138,7 +138,7 @@ def morlet_filter(tau: torch.Tensor, delta_t: float, wavelength: float, cycles: 
     return out.narrow(dim, 0, n)
 
 
-JITTER_FWHM_M = 0.018  # 60 ps FWHM of path (conventions.md, SPAD measurement model)
+JITTER_FWHM_M = 0.018  # 60 ps FWHM of path (docs/concepts.md, SPAD measurement model)
 SHIFTED_TAPS = 33  # temporal_jitter: kernels up to this many bins as shifted sums
 
 

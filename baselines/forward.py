@@ -1,6 +1,6 @@
 """The discretised three-bounce forward model and its exact adjoint.
 
-Continuous model (``conventions.md``; Velten et al. 2012, O'Toole et al. 2018)::
+Continuous model (``docs/concepts.md``; Velten et al. 2012, O'Toole et al. 2018)::
 
     tau(l, s, t) = int rho(x) g(l, s, x) delta(|x - l| + |x - s| - t) dx,
     g = 1 / (|x - l|^2 |x - s|^2)  [x Lambertian cosines, optional]

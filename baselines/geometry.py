@@ -1,6 +1,6 @@
 """Grids, time axes and voxel geometry for every method, as tensors (the one place for them).
 
-Conventions (``conventions.md``): lengths and times in metres (optical path), relay wall at
+Conventions (``docs/concepts.md``): lengths and times in metres (optical path), relay wall at
 z = 0 with normal +z, scan points at pixel centres, image order ``(..., H, W)`` with rows
 along y and columns along x. Bin ``k`` covers ``[t_start + k dt, t_start + (k + 1) dt)``.
 """

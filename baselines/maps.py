@@ -1,4 +1,4 @@
-"""Depth, albedo and mask maps from a reconstructed volume (``conventions.md``).
+"""Depth, albedo and mask maps from a reconstructed volume (``docs/concepts.md``).
 
 From ``V (B, Z, H, W)`` on depths ``z (Z,)``: ``depth = z[argmax_z |V|]`` at **every**
 pixel, ``albedo = max_z |V|`` normalised to a peak of 1, and ``mask = albedo >=

@@ -1,6 +1,6 @@
 """One entry point for every classical method: :class:`Reconstructor` and :func:`reconstruct`.
 
-Method names (``conventions.md``, issue notes): ``bp`` plain back-projection, ``fbp``
+Method names (``docs/concepts.md``): ``bp`` plain back-projection, ``fbp``
 Laplacian / LoG-filtered BP with attenuation compensation, ``pf`` Morlet (phasor)-filtered
 BP, ``rsd`` fast phasor-field RSD, ``lct`` light-cone transform, ``fk`` f-k migration, and
 the iterative solvers of the linear model ``cgls``, ``sart`` and ``admm``

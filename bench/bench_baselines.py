@@ -7,7 +7,7 @@ Run::
 
 Captures: the built-in default scene (``nlosnet.default_scene``: a T at 0.55 m and a square at
 0.85 m) rendered by the forward model, blurred by the 60 ps detector jitter and Poisson
-sampled at 1e4 photons per scan point (seed 0), at the standard sizes of issue 3:
+sampled at 1e4 photons per scan point (seed 0), at the standard sizes:
 
 - confocal 32 x 32 x 256 (1 m wall, 1 cm bins) to 32 planes over the hidden volume
   z in [0.3, 1.2] m (bp, fbp, pf, rsd; lct and f-k on their native planes), and fbp to
@@ -55,7 +55,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
-ITERATIVE = ("cgls", "sart", "admm")  # issue 8's solvers: rows on request (--methods)
+ITERATIVE = ("cgls", "sart", "admm")  # the iterative solvers: rows on request (--methods)
 YTAL_NEAREST = {"bp": "bp", "fbp": "fbp", "pf": "fbp", "rsd": "pf", "lct": "fk", "fk": "fk"}
 Z_RANGE = (0.3, 1.2)
 CASES = {

@@ -6,7 +6,7 @@ Run::
         [--model runs/physics/best.pt ...] [--n 100] [--json out.json]
 
 Noise levels: the clean rendered transient (noise-free), and the SPAD model of
-conventions.md at 1e4, 1e3 and 1e2 photons per scan point (jitter 60 ps, no background) and
+docs/concepts.md at 1e4, 1e3 and 1e2 photons per scan point (jitter 60 ps, no background) and
 at 1e3 photons with a uniform background as large as the signal (``bg 1``), re-noised from
 the clean transient with a fixed seed (``--levels`` picks a subset). Every classical method
 runs through ``nlosnet.reconstruct.reconstruct_capture`` with no options (its default mask

@@ -11,8 +11,8 @@ A **scene spec** describes one hidden scene completely, so that it can be render
 
 A **dataset config** holds ``capture`` and ``volume`` as above plus ``scenes`` (how random
 scenes are drawn: families, held-out families, objects per scene, sizes, albedos, clutter
-probabilities) and ``noise`` (the SPAD model of conventions.md). ``DEFAULT_CONFIG`` is the
-default configuration of conventions.md.
+probabilities) and ``noise`` (the SPAD model of docs/concepts.md). ``DEFAULT_CONFIG`` is the
+default configuration of docs/concepts.md.
 """
 
 from __future__ import annotations

@@ -264,7 +264,7 @@ def _assemble(out: Path, parts: Path, indices, cfg, info, shape, block: int = 64
                      transient_clean=np.stack(data["transient_clean"]),
                      index=np.asarray(indices[b0:b0 + block], dtype=np.int64))
         meta = {**info, "config": cfg, "renderer": _versions(),
-                "noise_model": "counts ~ Poisson(s (tau * jitter) + b), conventions.md",
+                "noise_model": "counts ~ Poisson(s (tau * jitter) + b), docs/concepts.md",
                 "noise": [json.loads(str(s)) for s in small["noise"]],
                 "laser_falloff_divided_out": c["kind"] == "confocal",
                 "held_out_families": (cfg["scenes"]["held_out"] if info["split"] != "test"

@@ -1,4 +1,4 @@
-"""The SPAD measurement model of conventions.md, applied after rendering with its own seed.
+"""The SPAD measurement model of docs/concepts.md, applied after rendering with its own seed.
 
 ``counts ~ Poisson(s * (tau (*) jitter) + b)``: ``tau`` is the clean transient, ``jitter`` a
 Gaussian in path length (``jitter_fwhm``, 60 ps = 1.8 cm by default) integrated over each bin,

@@ -3,7 +3,7 @@
 The whole scan is one ``render()`` call: mitransient's ``transient_nlos_path`` integrator with
 ``capture_type`` confocal, single or exhaustive and a ``nlos_capture_meter`` on the relay
 wall (a ``rectangle`` of the wall's size at z = 0, normal +z) whose film is the scan grid
-(scan points at pixel centres, the grid of ``conventions.md``). What the data do not need is
+(scan points at pixel centres, the grid of ``docs/concepts.md``). What the data do not need is
 not simulated: direct paths are discarded, paths longer than ``max_bounces`` bounces are not
 traced (3 = exactly the three-bounce signal), the film keeps only the capture's time window,
 and times exclude the device legs (``account_first_and_last_bounces`` off).

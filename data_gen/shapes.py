@@ -4,7 +4,7 @@ Every builder returns ``(vertices (V, 3) float64, faces (F, 3) int64)`` in a loc
 centred at the origin. Planar shapes lie in the plane z = 0 with their face normal along
 -z, so that placed in front of the relay wall (z = 0, objects at z > 0) they face it: with
 Mitsuba's hidden-geometry sampling, a surface whose normal points away from the wall renders
-nothing (conventions.md). Closed solids have outward normals.
+nothing (docs/concepts.md). Closed solids have outward normals.
 
 Families: ``rect`` (planar rectangle), ``letter`` (A-Z) and ``digit`` (0-9) from real font
 glyphs (matplotlib's TextPath, triangulated), ``cube``, ``sphere``, ``cylinder``, ``plane``

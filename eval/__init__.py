@@ -1,1 +1,1 @@
-"""Evaluation reports comparing learned and classical methods (issue 7)."""
+"""Evaluation reports comparing learned and classical methods."""

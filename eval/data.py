@@ -8,7 +8,7 @@ Inputs (``nlosnet eval --data``):
   reconstruction file such as ``nlosnet demo`` writes) when that exists, and the capture
   itself as the clean transient when its metadata says ``noise: none`` (a noise-free render).
 
-Noise curves re-noise the clean transients with the SPAD model of ``conventions.md``
+Noise curves re-noise the clean transients with the SPAD model of ``docs/concepts.md``
 (:func:`data_gen.noise.spad_counts`), with one seed per (curve, level, capture), so a rerun
 or a resumed run draws the same counts.
 """

@@ -6,7 +6,7 @@ pooled exactly by :func:`pool` whatever the order they were run in (and a resume
 the same numbers as an uninterrupted one):
 
 - depth RMSE and MAE over the pixels of the ground-truth mask, pooled over captures (so a
-  capture with a large object weighs more, as in issue 5's table);
+  capture with a large object weighs more, as in the model card's test table);
 - mask IoU, pooled: ``sum |pred & gt| / sum |pred | gt|``;
 - albedo: classical albedo is relative (normalised to a peak of 1), so each capture's
   predicted albedo is first scaled by the least-squares factor over the ground-truth mask;

@@ -1,6 +1,6 @@
 """The capture data model: one type for confocal, single-laser and exhaustive transients.
 
-Units and axes follow ``conventions.md``: lengths in metres, time as optical path length in
+Units and axes follow ``docs/concepts.md``: lengths in metres, time as optical path length in
 metres (``delta_t`` is the bin width, ``t_start`` the path length at the start of bin 0, bin
 ``k`` covers ``[t_start + k delta_t, t_start + (k + 1) delta_t)``), the relay wall is the
 plane z = 0 with normal +z, and the times in memory are those of the hidden part of the

@@ -1,6 +1,6 @@
 """The default capture configuration and a built-in hidden scene rendered with the forward model.
 
-The default configuration (``conventions.md``): confocal, a 1 m x 1 m wall region centred at
+The default configuration (``docs/concepts.md``): confocal, a 1 m x 1 m wall region centred at
 the origin, 32 x 32 scan points, 256 bins of 1 cm, ``t_start = 0``, hidden objects within
 z in [0.3, 1.2] m.
 
@@ -170,7 +170,7 @@ DEMO_SCENES = {
 
 def write_demo_dataset(path, photons_per_point: float = 1e4, seed: int = 0,
                        config: CaptureConfig = DEFAULT_CONFIG, run: dict | None = None):
-    """The demo's scenes as a dataset file (stacked layout of ``conventions.md``).
+    """The demo's scenes as a dataset file (stacked layout of ``docs/concepts.md``).
 
     Each scene of :data:`DEMO_SCENES` is rendered by :func:`render_scene` (noise-free, scaled
     to ``photons_per_point`` expected counts per scan point) into ``transient_clean``;

@@ -1,7 +1,7 @@
 """Scan-grid helpers in numpy (the file side; :mod:`baselines.geometry` is the tensor side).
 
 Scan points are pixel centres: a wall of side ``L`` with ``N`` points per side has
-``x_i = -L/2 + (i + 1/2) L / N`` (conventions.md).
+``x_i = -L/2 + (i + 1/2) L / N`` (docs/concepts.md).
 """
 
 from __future__ import annotations

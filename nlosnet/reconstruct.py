@@ -1,7 +1,7 @@
 """Classical reconstructions of a :class:`~nlosnet.capture.Capture` (the CLI's engine).
 
 Turns a capture into the tensors and geometry of :mod:`baselines`, applies the defaults of
-``conventions.md`` that make every method work with no flags, runs the method and returns the
+``docs/concepts.md`` that make every method work with no flags, runs the method and returns the
 maps on the capture's own sensor grid:
 
 - direct light gated: bins whose path is shorter than ``metadata['direct_light_path_m']``
@@ -42,7 +42,7 @@ from nlosnet.errors import CaptureError
 
 log = logging.getLogger(__name__)
 
-ITERATIVE = ("cgls", "sart", "admm")  # the solvers of the linear model (issue 8)
+ITERATIVE = ("cgls", "sart", "admm")  # the iterative solvers of the linear model
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *ITERATIVE)
 DEFAULT_MAX_BINS = 512
 DEFAULT_MASK_FRACTION = 0.25

@@ -2,7 +2,7 @@
 time cropping, and clear errors.
 
 Synthetic data come from the forward model of :mod:`baselines.forward` (point voxels at
-voxel centres), blurred by the detector's 60 ps jitter of ``conventions.md``.
+voxel centres), blurred by the detector's 60 ps jitter of ``docs/concepts.md``.
 """
 
 import math

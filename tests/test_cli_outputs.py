@@ -380,7 +380,7 @@ def test_every_option_has_help(name):
     p = _options(build_parser(), name)
     missing = [a.option_strings for a in p._actions if a.option_strings and not a.help]
     assert not missing
-    assert "conventions.md" not in p.format_help()
+    assert "conventions." not in p.format_help()  # a file outside the repository
 
 
 def test_help_names_every_method_and_one_png_convention():

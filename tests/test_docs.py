@@ -104,3 +104,20 @@ def test_choose_page_quotes_only_marked_numbers():
     assert loose == []
     nums = json.loads((REPO / "docs" / "numbers.json").read_text())
     assert "model.rmse_mm.1e4" in nums and nums["model.rmse_mm.1e4"] < nums["lct.rmse_mm.1e4"]
+
+
+def test_the_repository_cites_only_itself():
+    """Code and docs cite the conventions page of this repository (docs/concepts.md), never a
+    file outside it, and state what they mean instead of an issue number."""
+    import re
+
+    bad = []
+    for path in [*REPO.glob("*/**/*.py"), *REPO.glob("docs/**/*.md"), REPO / "README.md"]:
+        if ".venv" in path.parts or path.parts[len(REPO.parts)] == "site" or \
+                path.name == "test_docs.py":
+            continue
+        text = path.read_text()
+        for m in re.finditer(r"(?<![\w/])conventions\.md|\b[Ii]ssue \d+|issue notes", text):
+            bad.append(f"{path.relative_to(REPO)}: {m.group(0)}")
+    assert bad == []
+    assert "## Units and the time reference" in (REPO / "docs" / "concepts.md").read_text()

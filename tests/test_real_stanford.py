@@ -23,7 +23,7 @@ def test_real_captures_read(name):
     assert cap.kind == "confocal" and cap.transient.shape == (t, n, n)
     assert cap.transient.dtype == np.uint16
     np.testing.assert_allclose(cap.wall_extent()[:, 0], [-width + width / n, width - width / n])
-    # most counts are direct light in the first ~600 native bins (conventions.md)
+    # most counts are direct light in the first ~600 native bins (docs/concepts.md)
     tr = cap.transient.astype(np.float64)
     assert tr[:600].sum() / tr.sum() > 0.6  # 72 % (exit sign) to 99 %
 

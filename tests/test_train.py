@@ -936,3 +936,38 @@ def test_a_capture_without_counts_shows_no_object(family, data):
         ref = model(tau)
     assert (out[3, 2] < -10).all()  # the zero capture: no pixel in the mask
     torch.testing.assert_close(out[:3], ref, rtol=0, atol=0)  # the others unchanged
+
+
+def test_training_noise_draws_the_data_gen_spad_model():
+    """data_gen.noise (numpy, what datasets store) and train.data.spad_resample (torch, what
+    training redraws every epoch) are one SPAD model (docs/concepts.md): per bin, the same
+    mean (signal scaled to the photon budget per point, jitter, background) and a Poisson
+    variance."""
+    from baselines.filters import JITTER_FWHM_M, temporal_jitter
+    from data_gen.noise import spad_counts
+    from train.data import DatasetArrays, spad_resample
+
+    rng = np.random.default_rng(0)
+    t, dt, photons, bg, n = 40, 0.03, 300.0, 0.5, 4000
+    clean = np.zeros((t, 2, 3))
+    for i in range(2):
+        for j in range(3):  # a return per point, at its own bin and strength
+            clean[8 + 3 * i + 2 * j, i, j] = 1.0 + i + j
+    ours = np.stack([spad_counts(clean, dt, photons=photons, background=bg, rng=rng)[0]
+                     for _ in range(n)]).astype(np.float64)
+    jit = temporal_jitter(torch.as_tensor(clean, dtype=torch.float32)[None], dt,
+                          JITTER_FWHM_M)[0].clamp_min(0)
+    per_point = DatasetArrays._per_point_of(jit[None])
+    gens = [torch.Generator().manual_seed(k) for k in range(n)]
+    theirs = spad_resample(jit[None].expand(n, -1, -1, -1).contiguous(), per_point.expand(n),
+                           (photons, photons), (bg, bg), torch.Generator().manual_seed(0),
+                           gens).double().numpy()
+    # the expected counts: budget per point over the jitter-blurred signal, plus background
+    lam = (jit.double().numpy() * photons / float(per_point)) + bg * photons / t
+    assert lam.reshape(t, -1).sum(0).mean() == pytest.approx(photons * (1 + bg), rel=1e-4)
+    for draws in (ours, theirs):
+        mean, var = draws.mean(0), draws.var(0)
+        tol = 5 * np.sqrt(lam / n) + 1e-6
+        assert np.all(np.abs(mean - lam) < tol)
+        assert np.all(np.abs(var - lam) < 6 * np.sqrt(2 * lam ** 2 / n) + tol)
+    assert np.all(np.abs(ours.mean(0) - theirs.mean(0)) < 5 * np.sqrt(2 * lam / n) + 1e-6)

@@ -1,1 +1,1 @@
-"""Training entry points for nlosnet models on a CPU (issue 5)."""
+"""Training entry points for nlosnet models on a CPU."""

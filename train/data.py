@@ -2,7 +2,7 @@
 
 - Photon-budget resampling: the clean transient is blurred by the detector jitter (once, at
   load), scaled to a budget drawn log-uniformly per sample, given a constant background and
-  Poisson-sampled (the SPAD model of conventions.md). The Poisson draws, the costliest part of
+  Poisson-sampled (the SPAD model of docs/concepts.md). The Poisson draws, the costliest part of
   a training step on a CPU, run on a small thread pool, one generator per item.
 - Flips of the wall axes: a confocal scan of a wall centred at the origin is symmetric under
   x -> -x and y -> -y; transient and ground-truth maps flip together. With ``transpose``, a

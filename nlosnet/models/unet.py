@@ -1,6 +1,6 @@
 """A small 2-D U-Net and the transient U-Net (time treated as channels).
 
-Ronneberger, Fischer, Brox, MICCAI 2015 (U-Net); the output head follows conventions.md:
+Ronneberger, Fischer, Brox, MICCAI 2015 (U-Net); the output head follows docs/concepts.md:
 ``(B, 3, H, W)`` = depth (m, in the model's depth range), albedo in [0, 1], foreground logit.
 """
 

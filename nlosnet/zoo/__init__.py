@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 ZOO = Path(__file__).resolve().parent
-DEFAULT = "physics_confocal32"  # the most accurate on the test split (issue 5)
+DEFAULT = "physics_confocal32"  # the most accurate shipped model on the test split
 
 
 def available() -> list[str]:
