@@ -342,6 +342,23 @@ class Capture:
         return self.replace(transient=self.transient[lo:hi],
                             t_start=self.t_start + lo * self.delta_t)
 
+    def crop_bins(self, k0: int, k1: int) -> Capture:
+        """Keep bins ``[k0, k1)``, counted in bins: no round trip through metres, where
+        ``floor((t_start + k dt - t_start) / dt)`` is not always ``k`` and a window would
+        lose or gain a bin.
+
+        Returns
+        -------
+        Capture
+            ``k1 - k0`` bins; ``t_start`` moves to ``t_start + k0 * delta_t``.
+        """
+        k0, k1 = int(k0), int(k1)
+        if not 0 <= k0 < k1 <= self.n_bins:
+            raise CaptureError(f"bins [{k0}, {k1}) are not a window of the capture's "
+                               f"{self.n_bins} bins", file=self.source, field="transient")
+        return self.replace(transient=self.transient[k0:k1],
+                            t_start=self.t_start + k0 * self.delta_t)
+
     def bin_time(self, factor: int) -> Capture:
         """Sum groups of ``factor`` consecutive bins (a trailing partial group is dropped).
 

@@ -237,9 +237,8 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
                            f"(t_start {g.t_start:g} m, width {g.delta_t:g} m)", file=src,
                            field="t_start")
     n_fine, n_all = g.n_bins * k, cap.n_bins
-    if k0 or n_all != n_fine:  # half-bin margins: the window's own bins, whatever the rounding
-        half = cap.delta_t / 2
-        cap = cap.crop_time(g.t_start + half, t_end - half)
+    if k0 or n_all != n_fine:
+        cap = cap.crop_bins(k0, k0 + n_fine)
         steps.append(f"time cropped to bins [{k0}, {k0 + n_fine}) of {n_all} "
                      f"([{g.t_start:.4g}, {t_end:.4g}) m)")
     if k > 1:

@@ -274,8 +274,7 @@ def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = No
     if k1 - k0 > max_bins:
         factor = math.ceil((k1 - k0) / max_bins)
         n_keep = ((cap.n_bins - k0) // factor) * factor
-        cap = cap.crop_time(path_min=cap.t_start + k0 * cap.delta_t,
-                            path_max=cap.t_start + (k0 + n_keep) * cap.delta_t)
+        cap = cap.crop_bins(k0, k0 + n_keep)
         cap = cap.bin_time(factor)
         notes["time_binned_by"] = factor
         if background is not None:

@@ -127,3 +127,23 @@ def test_to_tensor_device_dtype(confocal_capture):
     np.testing.assert_array_equal(t[0].numpy(), confocal_capture.transient.astype(np.float64))
     cap16 = confocal_capture.replace(transient=confocal_capture.transient.astype(np.uint16))
     assert cap16.to_tensor().dtype == torch.float32
+
+
+def test_crop_bins_keeps_exactly_the_bins_asked_for():
+    """A window moved in bins keeps its bins: through metres, floor((t0 + k dt - t0) / dt)
+    is k - 1 for many ordinary (dt, t0, k), and the window gains a bin."""
+    import numpy as np
+
+    from conftest import small_capture
+
+    cap = small_capture("confocal", n_bins=200)
+    slips = 0
+    for dt in (1.2e-3, 3e-3, 0.01, 0.013):
+        for t0 in (0.0, 0.1, 0.72, 1.3):
+            c = cap.replace(delta_t=dt, t_start=t0)
+            for k in range(0, 150, 7):
+                out = c.crop_bins(k, k + 40)
+                assert out.n_bins == 40 and out.t_start == t0 + k * dt
+                np.testing.assert_array_equal(out.transient, c.transient[k:k + 40])
+                slips += c.crop_time(t0 + k * dt, t0 + (k + 40) * dt).n_bins != 40
+    assert slips > 0  # the round trip the bin window no longer takes does lose bins
