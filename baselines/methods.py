@@ -31,6 +31,17 @@ from baselines.nmo import resample_lateral, to_confocal
 from baselines.phasor import RSD, PhasorBackProjection
 
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *SOLVERS)
+VOXEL_METHODS = ("bp", "fbp", "pf")  # the full three-bounce geometry, for every kind
+
+
+def uses_moveout(method: str, kind: str) -> bool:
+    """Whether ``method`` sees a capture of ``kind`` through normal moveout (a virtual
+    confocal scan at the laser-sensor midpoints, imaging only the region in front of them):
+    ``lct`` and ``fk`` for single-laser captures, all but the voxel methods for exhaustive
+    ones (the solvers take single-laser captures with the general three-bounce operator)."""
+    if kind == "exhaustive":
+        return method not in VOXEL_METHODS
+    return kind == "single_laser" and method in ("lct", "fk")
 
 #: The options each method takes (``Reconstructor(method, scan, **options)``).
 METHOD_OPTIONS = {
@@ -162,9 +173,7 @@ class Reconstructor(nn.Module):
             self.register_buffer("z", self.core.z.clone(), persistent=False)
             return
         conf = scan
-        needs_nmo = (scan.kind != "confocal" and method in ("lct", "fk")) or \
-            scan.kind == "exhaustive"
-        if needs_nmo:
+        if uses_moveout(method, scan.kind):
             # crop time to the paths the volume can produce before the moveout (which
             # accumulates along time), then the geometry of the virtual confocal scan
             self.nmo_bins = scan.bin_window(zr)

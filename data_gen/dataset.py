@@ -117,6 +117,13 @@ def _existing_run(out: Path) -> tuple[dict | None, str]:
     return meta, f"a dataset of another run ({n} samples; {what or 'no run recorded'})"
 
 
+def _refusal(label: str, out: Path, what: str):
+    from nlosnet.io.outputs import OutputError
+
+    return OutputError(f"{label} {out}: already holds {what}; refusing to replace it: pass "
+                       f"--overwrite to replace it, or choose another {label}")
+
+
 def generate(cfg: dict | None, n: int, out, *, seed: int = 0, split: str = "train",
              shard: tuple[int, int] = (0, 1), workers: int = 1, progress: bool = True,
              source=None, overwrite: bool = False) -> Path:
@@ -152,8 +159,7 @@ def generate(cfg: dict | None, n: int, out, *, seed: int = 0, split: str = "trai
             log.info("%s: already complete (%d samples)", out, len(mine))
             return out
         if not overwrite:
-            raise OutputError(f"--out {out}: already holds {what}; refusing to replace it: "
-                              f"pass --overwrite to replace it, or choose another --out")
+            raise _refusal("--out", out, what)
         log.info("%s: replacing %s (--overwrite)", out, what)
     manifest = parts / "run.json"
     info = {"run_id": rid, "n": int(n), "seed": int(seed), "split": split,
@@ -287,7 +293,7 @@ def merge(inputs, out, block: int = 64, overwrite: bool = False) -> Path:
     import h5py
 
     from nlosnet.io.nlosnet_h5 import DatasetFile, DatasetWriter
-    from nlosnet.io.outputs import OutputError, check_paths
+    from nlosnet.io.outputs import check_paths
 
     inputs = [Path(p) for p in inputs]
     if not inputs:
@@ -318,8 +324,7 @@ def merge(inputs, out, block: int = 64, overwrite: bool = False) -> Path:
         old, what = _existing_run(out)
         same = old is not None and old.get("run_id") in rid and old.get("shard") == [0, 1]
         if not same and not overwrite:
-            raise OutputError(f"OUT {out}: already holds {what}; refusing to replace it: "
-                              f"pass --overwrite to replace it, or choose another OUT")
+            raise _refusal("OUT", out, what)
     src = np.concatenate([np.stack([np.full(len(x), f), np.arange(len(x))], 1)
                           for f, x in enumerate(idx)])  # (file, row) of each shard sample
     idx = np.concatenate(idx)

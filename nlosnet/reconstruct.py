@@ -46,18 +46,12 @@ ITERATIVE = ("cgls", "sart", "admm")  # the iterative solvers of the linear mode
 METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *ITERATIVE)
 DEFAULT_MAX_BINS = 512
 DEFAULT_MASK_FRACTION = 0.25
-VOXEL_METHODS = ("bp", "fbp", "pf")  # the full three-bounce geometry, any kind
-
-
 def moveout_methods(kind: str) -> tuple[str, ...]:
-    """The methods that see a capture of ``kind`` through normal moveout (a virtual confocal
-    scan at the laser-sensor midpoints): ``lct`` and ``fk`` for single-laser captures, all
-    but the voxel methods for exhaustive ones (``baselines.methods.Reconstructor``)."""
-    if kind == "confocal":
-        return ()
-    if kind == "single_laser":
-        return ("lct", "fk")
-    return tuple(m for m in METHODS if m not in VOXEL_METHODS)
+    """The methods that see a capture of ``kind`` through normal moveout
+    (:func:`baselines.methods.uses_moveout`; imports torch)."""
+    from baselines.methods import uses_moveout
+
+    return tuple(m for m in METHODS if uses_moveout(m, kind))
 
 
 def default_method(capture: Capture) -> tuple[str, str]:
