@@ -36,7 +36,7 @@ import math
 import torch
 from torch import nn
 
-from baselines.geometry import Scan, VoxelGrid, time_crop, time_crop_enabled
+from baselines.geometry import Scan, VoxelGrid, time_crop, time_crop_enabled, voxels_for
 
 WEIGHTINGS = ("none", "diffuse", "retroreflective", "adjoint")
 
@@ -304,3 +304,51 @@ class BackProjection(nn.Module):
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         return _run(tau, self._plan(tau.device), self.chunk_elements,
                     self.skip_empty and not tau.requires_grad)
+
+
+class FilteredBackProjection(nn.Module):
+    """Back-projection followed by a volume filter (:func:`baselines.filters.filter_volume`):
+    ``forward(tau (B, T, ...)) -> (B, Z, Y, X)``.
+
+    Parameters
+    ----------
+    scan, voxels : as :class:`BackProjection`
+    filter : {'laplacian_z', 'laplacian', 'log'}
+    sigma : float
+        Width of the LoG's Gaussian (voxels).
+    **bp_kwargs
+        :class:`BackProjection` options (``weighting``: the attenuation compensation).
+    """
+
+    def __init__(self, scan: Scan, voxels: VoxelGrid, *, filter: str = "laplacian",
+                 sigma: float = 1.0, **bp_kwargs):
+        super().__init__()
+        from baselines.filters import VOLUME_FILTERS
+
+        if filter not in VOLUME_FILTERS:
+            raise ValueError(f"filter: expected one of {VOLUME_FILTERS}, got {filter!r}")
+        self.voxels, self.filter, self.sigma = voxels, filter, float(sigma)
+        self.bp = BackProjection(scan, voxels, **bp_kwargs)
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        from baselines.filters import filter_volume
+
+        return filter_volume(self.bp(tau), self.filter, self.sigma)
+
+
+def build_bp(scan: Scan, z_range, *, depth_planes, radiometry, xy_upsample,
+             weighting, wall_cosines, skip_empty) -> BackProjection:
+    """The ``bp`` entry of :mod:`baselines.registry`: plain back-projection on voxels under
+    the scan."""
+    return BackProjection(scan, voxels_for(scan, z_range, depth_planes, xy_upsample),
+                          weighting=weighting, wall_cosines=wall_cosines,
+                          skip_empty=skip_empty)
+
+
+def build_fbp(scan: Scan, z_range, *, depth_planes, radiometry, xy_upsample, filter, sigma,
+              wall_cosines, skip_empty) -> FilteredBackProjection:
+    """The ``fbp`` entry of :mod:`baselines.registry`: back-projection compensating the
+    ``radiometry``'s fall-off, then a Laplacian / LoG volume filter."""
+    return FilteredBackProjection(scan, voxels_for(scan, z_range, depth_planes, xy_upsample),
+                                  filter=filter, sigma=sigma, weighting=radiometry,
+                                  wall_cosines=wall_cosines, skip_empty=skip_empty)

@@ -24,7 +24,7 @@ import math
 import torch
 from torch import nn
 
-from baselines.geometry import Scan
+from baselines.geometry import Scan, plane_centres
 from baselines.lct import confocal_axes, fast_len, interp_matrix
 
 
@@ -150,3 +150,10 @@ class FK(nn.Module):
 def fk(tau: torch.Tensor, scan: Scan, z_range=None, **kwargs) -> torch.Tensor:
     """Functional form of :class:`FK`: ``(B, T, H, W)`` -> ``(B, Z, H, W)``."""
     return FK(scan, z_range, **kwargs)(tau)
+
+
+def build(scan: Scan, z_range, *, depth_planes, radiometry, xy_upsample, amplitude) -> FK:
+    """The ``fk`` entry of :mod:`baselines.registry` (a confocal scan); native
+    ``delta_t / 2`` planes unless ``depth_planes``."""
+    z = None if depth_planes is None else plane_centres(z_range, depth_planes)
+    return FK(scan, z_range, z=z, amplitude=amplitude)

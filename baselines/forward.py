@@ -34,9 +34,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from baselines.geometry import VoxelGrid
-
-KINDS = ("confocal", "single_laser", "exhaustive")
+from baselines.geometry import Scan, VoxelGrid
+from baselines.linear import LinearOperator
 
 
 def _as_points(t, name: str, dtype=torch.float64) -> torch.Tensor:
@@ -48,26 +47,16 @@ def _as_points(t, name: str, dtype=torch.float64) -> torch.Tensor:
     return t
 
 
-class ThreeBounceOperator(nn.Module):
+class ThreeBounceOperator(LinearOperator, nn.Module):
     """Three-bounce transient operator ``A`` (albedo volume -> transient) with ``A^T``.
 
     Parameters
     ----------
-    kind : {'confocal', 'single_laser', 'exhaustive'}
-        Capture kind.
-    sensor_grid : torch.Tensor
-        ``(H, W, 3)`` sensor wall spots (m).
+    scan : Scan
+        The capture's geometry: kind, sensor (and laser) wall spots, ``T`` bins of width
+        ``delta_t`` from ``t_start`` (m of path).
     voxels : VoxelGrid
         Voxel centres; volumes are ``(B, Z, Y, X)``. All voxels must lie at z > 0.
-    n_bins : int
-        Number of time bins ``T``.
-    delta_t : float
-        Bin width (m of path).
-    t_start : float
-        Path length at the start of bin 0 (m).
-    laser_grid : torch.Tensor, optional
-        ``(1, 1, 3)`` (single laser) or ``(Lh, Lw, 3)`` (exhaustive) laser wall spots;
-        ignored for confocal captures.
     sensor_normals, laser_normals : torch.Tensor, optional
         Wall normals with the grids' shapes (default +z), used when ``wall_cosines``.
     wall_cosines : bool
@@ -90,33 +79,29 @@ class ThreeBounceOperator(nn.Module):
     Examples
     --------
     >>> import torch
-    >>> from baselines.geometry import VoxelGrid, wall_grid
-    >>> grid = wall_grid(1.0, 8)
+    >>> from baselines.geometry import Scan, VoxelGrid
+from baselines.linear import LinearOperator
+    >>> scan = Scan.confocal_wall(1.0, 8, n_bins=64, delta_t=0.02)
     >>> vox = VoxelGrid.regular((-.5, .5), (-.5, .5), (.3, .7), (4, 8, 8))
-    >>> A = ThreeBounceOperator("confocal", grid, vox, n_bins=64, delta_t=0.02)
+    >>> A = ThreeBounceOperator(scan, vox)
     >>> A(torch.rand(2, 4, 8, 8, dtype=torch.float64)).shape
     torch.Size([2, 64, 8, 8])
     """
 
-    def __init__(self, kind: str, sensor_grid, voxels: VoxelGrid, n_bins: int, delta_t: float,
-                 t_start: float = 0.0, *, laser_grid=None, sensor_normals=None,
+    def __init__(self, scan: Scan, voxels: VoxelGrid, *, sensor_normals=None,
                  laser_normals=None, wall_cosines: bool = False, voxel_normals=None,
                  chunk_elements: int = 1 << 22, skip_zeros: bool = True):
         super().__init__()
-        if kind not in KINDS:
-            raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
-        if not (delta_t > 0):
-            raise ValueError(f"delta_t: bin width must be > 0, got {delta_t}")
-        if int(n_bins) != n_bins or n_bins < 1:
-            raise ValueError(f"n_bins: expected a positive integer, got {n_bins}")
-        self.kind, self.n_bins = kind, int(n_bins)
-        self.delta_t, self.t_start = float(delta_t), float(t_start)
+        if not isinstance(scan, Scan):
+            raise TypeError(f"scan: expected a baselines.geometry.Scan, got "
+                            f"{type(scan).__name__}")
+        kind = scan.kind
+        self.scan, self.kind, self.n_bins = scan, kind, scan.n_bins
+        self.delta_t, self.t_start = scan.delta_t, scan.t_start
         self.wall_cosines = bool(wall_cosines)
         self.chunk_elements, self.skip_zeros = int(chunk_elements), bool(skip_zeros)
 
-        sg = _as_points(sensor_grid, "sensor_grid")
-        if sg.ndim != 3:
-            raise ValueError(f"sensor_grid: expected (H, W, 3), got {tuple(sg.shape)}")
+        sg = scan.sensor_grid
         self.grid_shape = tuple(sg.shape[:2])
         sn = torch.zeros_like(sg)
         sn[..., 2] = 1
@@ -129,14 +114,7 @@ class ThreeBounceOperator(nn.Module):
         if kind == "confocal":
             l_pts, l_nrm, self.laser_shape = s_pts, s_nrm, ()
         else:
-            if laser_grid is None:
-                raise ValueError(f"laser_grid: required for a {kind} operator")
-            lg = _as_points(laser_grid, "laser_grid")
-            if lg.ndim != 3:
-                raise ValueError(f"laser_grid: expected (Lh, Lw, 3), got {tuple(lg.shape)}")
-            if kind == "single_laser" and lg.shape[:2] != (1, 1):
-                raise ValueError(f"laser_grid: a single laser is (1, 1, 3), got "
-                                 f"{tuple(lg.shape)}")
+            lg = scan.laser_grid
             ln = torch.zeros_like(lg)
             ln[..., 2] = 1
             if laser_normals is not None:
@@ -170,6 +148,16 @@ class ThreeBounceOperator(nn.Module):
             self.v_nrm = None
 
     # ------------------------------------------------------------------ shapes
+    @property
+    def in_shape(self) -> tuple[int, ...]:
+        """The volume ``(Z, Y, X)``."""
+        return tuple(self.volume_shape)
+
+    @property
+    def out_shape(self) -> tuple[int, ...]:
+        """The transient (:attr:`output_shape`)."""
+        return self.output_shape
+
     @property
     def output_shape(self) -> tuple[int, ...]:
         """Per-item transient shape: ``(T, H, W)`` or ``(T, Lh, Lw, H, W)``."""
@@ -267,16 +255,14 @@ class ThreeBounceOperator(nn.Module):
         return self.A(rho)
 
 
-def three_bounce(rho: torch.Tensor, kind: str, sensor_grid, voxels: VoxelGrid, n_bins: int,
-                 delta_t: float, t_start: float = 0.0, **kwargs) -> torch.Tensor:
+def three_bounce(rho: torch.Tensor, scan: Scan, voxels: VoxelGrid, **kwargs) -> torch.Tensor:
     """Functional form of :class:`ThreeBounceOperator` (``A rho``); same parameters."""
-    op = ThreeBounceOperator(kind, sensor_grid, voxels, n_bins, delta_t, t_start, **kwargs)
+    op = ThreeBounceOperator(scan, voxels, **kwargs)
     return op.A(rho)
 
 
-def three_bounce_adjoint(y: torch.Tensor, kind: str, sensor_grid, voxels: VoxelGrid,
-                         n_bins: int, delta_t: float, t_start: float = 0.0,
+def three_bounce_adjoint(y: torch.Tensor, scan: Scan, voxels: VoxelGrid,
                          **kwargs) -> torch.Tensor:
     """Functional form of :meth:`ThreeBounceOperator.A_adjoint` (``A^T y``)."""
-    op = ThreeBounceOperator(kind, sensor_grid, voxels, n_bins, delta_t, t_start, **kwargs)
+    op = ThreeBounceOperator(scan, voxels, **kwargs)
     return op.A_adjoint(y)

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import torch
 
+from baselines.registry import KINDS
+
 _TIME_CROP = contextvars.ContextVar("baselines_time_crop", default=True)
 
 
@@ -111,7 +113,6 @@ class VoxelGrid:
 
 
 # ---------------------------------------------------------------------------- scans
-KINDS = ("confocal", "single_laser", "exhaustive")
 
 
 @dataclass(frozen=True)
@@ -219,6 +220,8 @@ class Scan:
             raise ValueError(f"laser_grid: expected (Lh, Lw, 3), got {tuple(lg.shape)}")
         if self.kind == "single_laser" and lg.shape[:2] != (1, 1):
             raise ValueError(f"laser_grid: a single laser is (1, 1, 3), got {tuple(lg.shape)}")
+        if not torch.isfinite(lg).all():
+            raise ValueError("laser_grid: contains NaN or Inf")
         object.__setattr__(self, "laser_grid", lg)
 
     @classmethod
@@ -382,3 +385,45 @@ class Scan:
             raise ValueError(f"time window: the capture's window (t_end = {self.t_end:.4g} m) "
                              f"reaches no depth beyond z_near = {z0:.4g} m")
         return z0, float(z_far)
+
+
+# ---------------------------------------------------------------------------- planes
+def default_depth_planes(z_range: tuple[float, float], delta_t: float) -> int:
+    """Planes one bin width apart (``delta_t`` of path is ``delta_t / 2`` of confocal depth,
+    so this is half the native depth resolution), between 16 and 128 (the voxel methods'
+    cost grows with the number of planes)."""
+    return int(min(128, max(16, round((z_range[1] - z_range[0]) / delta_t))))
+
+
+def plane_centres(z_range: tuple[float, float], n: int) -> torch.Tensor:
+    """``(n,)`` centres of ``n`` equal slabs tiling ``z_range`` (float64)."""
+    z0, z1 = z_range
+    return z0 + (torch.arange(n, dtype=torch.float64) + 0.5) * (z1 - z0) / n
+
+
+def lateral_voxels(scan: Scan, z: torch.Tensor, xy_upsample: int = 1) -> VoxelGrid:
+    """Voxels under the scan on depths ``z``: at the sensor positions, ``xy_upsample``
+    times denser along each axis (a regular grid's pixels split; an irregular grid's
+    bounding box sampled evenly)."""
+    h, w = scan.grid_shape
+    f = int(xy_upsample)
+    axes = scan.axes
+    if axes is not None:
+        xs = axes.x0 - axes.dx / 2 + (torch.arange(w * f, dtype=torch.float64) + 0.5) * (
+            axes.dx / f)
+        ys = axes.y0 - axes.dy / 2 + (torch.arange(h * f, dtype=torch.float64) + 0.5) * (
+            axes.dy / f)
+        return VoxelGrid(xs, ys, z)
+    g = scan.sensor_grid.reshape(-1, 3)
+    lo, hi = g.min(0).values, g.max(0).values
+    xs = torch.linspace(float(lo[0]), float(hi[0]), w * f, dtype=torch.float64)
+    ys = torch.linspace(float(lo[1]), float(hi[1]), h * f, dtype=torch.float64)
+    return VoxelGrid(xs, ys, z)
+
+
+def voxels_for(scan: Scan, z_range: tuple[float, float], depth_planes: int | None = None,
+               xy_upsample: int = 1) -> VoxelGrid:
+    """The voxels a voxel method reconstructs: :func:`lateral_voxels` on
+    ``depth_planes`` planes over ``z_range`` (default :func:`default_depth_planes`)."""
+    n = depth_planes or default_depth_planes(z_range, scan.delta_t)
+    return lateral_voxels(scan, plane_centres(z_range, n), xy_upsample)

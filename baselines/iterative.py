@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from baselines.linear import LinearOperator
+
 Op = Callable[[torch.Tensor], torch.Tensor]
 
 
@@ -354,3 +356,25 @@ def admm(A: Op, At: Op, b: torch.Tensor, x0: torch.Tensor | None = None, *,
             info.converged = True
             break
     return z, info
+
+
+class Gradient3D(LinearOperator):
+    """:func:`grad3` as a linear operator (the 3-D total variation's differences):
+    ``(B, D, H, W) -> (B, 3, D, H, W)``, adjoint :func:`grad3_adjoint`."""
+
+    def __init__(self, shape: tuple[int, int, int]):
+        self.shape = tuple(int(n) for n in shape)
+
+    @property
+    def in_shape(self) -> tuple[int, ...]:
+        return self.shape
+
+    @property
+    def out_shape(self) -> tuple[int, ...]:
+        return (3, *self.shape)
+
+    def A(self, x: torch.Tensor) -> torch.Tensor:
+        return grad3(x)
+
+    def A_adjoint(self, y: torch.Tensor) -> torch.Tensor:
+        return grad3_adjoint(y)

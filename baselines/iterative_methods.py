@@ -31,31 +31,26 @@ least-squares factor that best fits ``b``; ``'none'`` starts from zero.
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import nn
 
-from baselines import iterative
-from baselines.geometry import Scan, VoxelGrid
+from baselines import iterative, registry
+from baselines.geometry import Scan, VoxelGrid, plane_centres, voxels_for
 from baselines.lct import LCT, interp_matrix
+from baselines.linear import LinearOperator
 
-SOLVERS = ("cgls", "sart", "admm")
-WARM_STARTS = ("none", "lct", "fk")
+SOLVERS = registry.names(iterative=True)
+WARM_STARTS = registry.METHODS["cgls"].option("warm_start").choices
 
-#: Default options per solver (iterations, stopping and prior weights), chosen once on 12
-#: captures of the validation split of the default configuration (depth RMSE: cgls 82 mm,
-#: sart 74 mm, admm 73 mm; LCT 129 mm, f-k 74 mm on the same captures), never per capture.
-#: ADMM's ``l1``, ``tv`` and ``rho`` are fractions of ``lambda_max`` (module docstring).
-DEFAULTS = {
-    "cgls": {"iterations": 30, "tol": 1e-3, "damp": 1e-2, "warm_start": "none"},
-    "sart": {"iterations": 15, "tol": 1e-4, "relax": 1.5, "warm_start": "none"},
-    "admm": {"iterations": 15, "tol": 1e-3, "l1": 0.0, "tv": 3e-2, "rho": 0.5, "inner": 2,
-             "warm_start": "none"},
-}
+#: Default options per solver (iterations, stopping and prior weights), from the method
+#: registry (:mod:`baselines.registry`): chosen once on 12 captures of the validation split
+#: of the default configuration (depth RMSE: cgls 82 mm, sart 74 mm, admm 73 mm; LCT
+#: 129 mm, f-k 74 mm on the same captures), never per capture. ADMM's ``l1``, ``tv`` and
+#: ``rho`` are fractions of ``lambda_max`` (module docstring).
+DEFAULTS = {m: registry.METHODS[m].defaults for m in SOLVERS}
 
 
-class LightConeOperator(nn.Module):
+class LightConeOperator(LinearOperator, nn.Module):
     """The confocal light-cone model ``b = A x`` on the LCT's ``(v, y, x)`` grid.
 
     Parameters
@@ -89,6 +84,14 @@ class LightConeOperator(nn.Module):
         """``b = R tau``: the transient ``(B, T, H, W)`` on the ``v`` grid."""
         return self.lct.resampled(tau)
 
+    @property
+    def in_shape(self) -> tuple[int, ...]:
+        return (self.lct.m, *self.lct.hw)
+
+    @property
+    def out_shape(self) -> tuple[int, ...]:
+        return (self.lct.m, *self.lct.hw)
+
     def A(self, x: torch.Tensor) -> torch.Tensor:
         return self.lct._fft_apply(x, "kernel")
 
@@ -110,8 +113,9 @@ class LightConeOperator(nn.Module):
         mat = mat.to(vol.dtype)
         return torch.einsum("mz,bzhw->bmhw", mat, vol)
 
-    def norm(self, dtype=torch.float64) -> float:
-        """``max |K(f)|``: an upper bound of ``||A||`` (tight for a large grid)."""
+    def norm(self, dtype=torch.float64, iters: int = 15) -> float:
+        """``max |K(f)|``: an upper bound of ``||A||`` (tight for a large grid; ``iters`` is
+        not used)."""
         key = str(dtype)
         if key not in self._sigma:
             spec = self.lct._spectrum("kernel", dtype, "cpu")
@@ -119,7 +123,7 @@ class LightConeOperator(nn.Module):
         return self._sigma[key]
 
 
-class VoxelOperator(nn.Module):
+class VoxelOperator(LinearOperator, nn.Module):
     """The general three-bounce operator on voxels under the scan points.
 
     ``x`` is ``(B, Z, H, W)`` on ``z`` (the sensor grid's lateral positions); ``b`` is the
@@ -134,13 +138,19 @@ class VoxelOperator(nn.Module):
         self.scan = scan
         self.k0, self.k1 = scan.bin_window(tuple(z_range))
         win = scan.crop(self.k0, self.k1)
-        self.op = ThreeBounceOperator(win.kind, win.sensor_grid, voxels, win.n_bins,
-                                      win.delta_t, win.t_start, laser_grid=win.laser_grid)
+        self.op = ThreeBounceOperator(win, voxels)
         self.register_buffer("z", voxels.z.clone(), persistent=False)
-        self._sigma: dict = {}
 
     def data(self, tau: torch.Tensor) -> torch.Tensor:
         return self.scan.check(tau)[:, self.k0:self.k1]
+
+    @property
+    def in_shape(self) -> tuple[int, ...]:
+        return self.op.in_shape
+
+    @property
+    def out_shape(self) -> tuple[int, ...]:
+        return self.op.out_shape
 
     def A(self, x: torch.Tensor) -> torch.Tensor:
         return self.op.A(x)
@@ -150,17 +160,6 @@ class VoxelOperator(nn.Module):
 
     def volume(self, x: torch.Tensor) -> torch.Tensor:
         return x
-
-    def norm(self, dtype=torch.float64, iters: int = 15) -> float:
-        """``||A||`` by power iteration on ``A^T A`` (seeded, cached per dtype)."""
-        key = str(dtype)
-        if key not in self._sigma:
-            g = torch.Generator().manual_seed(0)
-            v = torch.rand(1, *self.op.volume_shape, generator=g, dtype=torch.float64)
-            lam = iterative.largest_eigenvalue(lambda y: self.A_adjoint(self.A(y)),
-                                               v.to(dtype), iters)
-            self._sigma[key] = math.sqrt(lam)
-        return self._sigma[key]
 
 
 def _ls_scale(A, x0: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -273,3 +272,32 @@ class IterativeReconstruction(nn.Module):
                                      inner=o["inner"], tol=o["tol"])
         self.info = info
         return op.volume(y * iterative._bc(peak, y))
+
+
+def build(scan: Scan, z_range, *, depth_planes, radiometry, xy_upsample, method: str,
+          **options) -> IterativeReconstruction:
+    """The ``cgls``, ``sart`` and ``admm`` entries of :mod:`baselines.registry`: the
+    light-cone form on a confocal scan (native planes unless ``depth_planes``), the general
+    three-bounce operator on voxels under the scan otherwise."""
+    if scan.kind == "confocal":
+        z = None if depth_planes is None else plane_centres(z_range, depth_planes)
+        return IterativeReconstruction(method, scan, z_range, z=z, radiometry=radiometry,
+                                       **options)
+    return IterativeReconstruction(method, scan, z_range,
+                                   voxels=voxels_for(scan, z_range, depth_planes),
+                                   radiometry=radiometry, **options)
+
+
+def build_cgls(scan: Scan, z_range, **kwargs) -> IterativeReconstruction:
+    """The ``cgls`` entry (:func:`build`)."""
+    return build(scan, z_range, method="cgls", **kwargs)
+
+
+def build_sart(scan: Scan, z_range, **kwargs) -> IterativeReconstruction:
+    """The ``sart`` entry (:func:`build`)."""
+    return build(scan, z_range, method="sart", **kwargs)
+
+
+def build_admm(scan: Scan, z_range, **kwargs) -> IterativeReconstruction:
+    """The ``admm`` entry (:func:`build`)."""
+    return build(scan, z_range, method="admm", **kwargs)

@@ -32,7 +32,8 @@ import math
 import torch
 from torch import nn
 
-from baselines.geometry import Scan
+from baselines.geometry import Scan, plane_centres
+from baselines.linear import LinearOperator
 
 RADIOMETRY = ("diffuse", "retroreflective")
 IMPLS = ("fft", "matmul")
@@ -133,7 +134,7 @@ def dft_matrices(n: int, length: int, *, real: bool = False) -> dict[str, torch.
     return out
 
 
-class LCT(nn.Module):
+class LCT(LinearOperator, nn.Module):
     """Light-cone transform reconstruction of a confocal scan (O'Toole et al. 2018).
 
     Parameters
@@ -328,6 +329,16 @@ class LCT(nn.Module):
         return apply_along_time(mat, x)
 
     # ------------------------------------------------------------------ operators
+    @property
+    def in_shape(self) -> tuple[int, ...]:
+        """Depth planes on the scan grid, ``(Z, H, W)``."""
+        return (int(self.z.numel()), *self.hw)
+
+    @property
+    def out_shape(self) -> tuple[int, ...]:
+        """The time window ``(k1 - k0, H, W)``."""
+        return (self.k1 - self.k0, *self.hw)
+
     def A(self, volume: torch.Tensor) -> torch.Tensor:
         """Light-cone model: ``(B, Z, H, W)`` on :attr:`z` -> ``(B, n, H, W)`` window."""
         g = self._mat("unresample_t", volume)
@@ -354,3 +365,13 @@ class LCT(nn.Module):
 def lct(tau: torch.Tensor, scan: Scan, z_range=None, **kwargs) -> torch.Tensor:
     """Functional form of :class:`LCT`: ``(B, T, H, W)`` -> ``(B, Z, H, W)``."""
     return LCT(scan, z_range, **kwargs)(tau)
+
+
+def build(scan: Scan, z_range, *, depth_planes, radiometry, xy_upsample, snr, lct_method,
+          oversample) -> LCT:
+    """The ``lct`` entry of :mod:`baselines.registry` (a confocal scan: normal moveout
+    made it one for the other kinds); native ``delta_t / 2`` planes unless
+    ``depth_planes``."""
+    z = None if depth_planes is None else plane_centres(z_range, depth_planes)
+    return LCT(scan, z_range, z=z, snr=snr, radiometry=radiometry, method=lct_method,
+               oversample=oversample)

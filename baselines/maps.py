@@ -4,8 +4,8 @@ From ``V (B, Z, H, W)`` on depths ``z (Z,)``: ``depth = z[argmax_z |V|]`` at **e
 pixel, ``albedo = max_z |V|`` normalised to a peak of 1, and ``mask = albedo >=
 mask_fraction`` (0.25 by default, the threshold the comparisons against y-tal use). The maps
 of f-k are computed on its ``|phi|^2`` output as returned: its albedo is a power, so the
-same fraction selects a smaller region than on an amplitude; :data:`MAP_POWER` records which
-power each method's volume is.
+same fraction selects a smaller region than on an amplitude; the registry's ``map_power``
+(:mod:`baselines.registry`) records which power each method's volume is.
 """
 
 from __future__ import annotations
@@ -13,10 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-
-#: The power of the field amplitude that each method's volume holds.
-MAP_POWER = {"bp": 1, "fbp": 1, "pf": 1, "rsd": 1, "lct": 1, "fk": 2, "cgls": 1, "sart": 1,
-             "admm": 1}
 
 
 @dataclass

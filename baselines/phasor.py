@@ -27,7 +27,13 @@ from torch import nn
 
 from baselines.backprojection import BackProjection
 from baselines.filters import morlet_band, morlet_filter, morlet_sigma, morlet_spectrum
-from baselines.geometry import Scan, VoxelGrid
+from baselines.geometry import (
+    Scan,
+    VoxelGrid,
+    default_depth_planes,
+    plane_centres,
+    voxels_for,
+)
 
 
 def default_wavelength(scan: Scan) -> float:
@@ -71,7 +77,7 @@ class PhasorBackProjection(nn.Module):
     def __init__(self, scan: Scan, voxels: VoxelGrid, *, wavelength: float | None = None,
                  cycles: float = 4.0, **bp_kwargs):
         super().__init__()
-        self.scan = scan
+        self.scan, self.voxels = scan, voxels
         self.wavelength = default_wavelength(scan) if wavelength is None else float(wavelength)
         self.cycles = float(cycles)
         # crop time before the wavelet's FFT: the voxels' path window plus the wavelet's
@@ -233,3 +239,20 @@ class RSD(nn.Module):
 def rsd(tau: torch.Tensor, scan: Scan, z, **kwargs) -> torch.Tensor:
     """Functional form of :class:`RSD`: ``(B, T, H, W)`` -> ``(B, Z, H, W)``."""
     return RSD(scan, z, **kwargs)(tau)
+
+
+def build_pf(scan: Scan, z_range, *, depth_planes, radiometry, xy_upsample, wavelength,
+             cycles, weighting, skip_empty) -> PhasorBackProjection:
+    """The ``pf`` entry of :mod:`baselines.registry`: Morlet-filtered back-projection on
+    voxels under the scan."""
+    return PhasorBackProjection(scan, voxels_for(scan, z_range, depth_planes, xy_upsample),
+                                wavelength=wavelength, cycles=cycles, weighting=weighting,
+                                skip_empty=skip_empty)
+
+
+def build_rsd(scan: Scan, z_range, *, depth_planes, radiometry, xy_upsample, wavelength,
+              cycles, pad) -> RSD:
+    """The ``rsd`` entry of :mod:`baselines.registry`: RSD propagation to planes one bin
+    width apart (or ``depth_planes``) over ``z_range``."""
+    n = depth_planes or default_depth_planes(z_range, scan.delta_t)
+    return RSD(scan, plane_centres(z_range, n), wavelength=wavelength, cycles=cycles, pad=pad)

@@ -53,9 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines import registry
+
 HERE = Path(__file__).resolve().parent
-METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
-ITERATIVE = ("cgls", "sart", "admm")  # the iterative solvers: rows on request (--methods)
+METHODS = registry.names(iterative=False)
+ITERATIVE = registry.names(iterative=True)  # the iterative solvers: rows on request (--methods)
 YTAL_NEAREST = {"bp": "bp", "fbp": "fbp", "pf": "fbp", "rsd": "pf", "lct": "fk", "fk": "fk"}
 Z_RANGE = (0.3, 1.2)
 CASES = {
@@ -81,9 +83,10 @@ def make_capture(case: dict, seed: int = 0):
     import torch
 
     from baselines.filters import temporal_jitter
-    from nlosnet.default_scene import CaptureConfig, render_scene, scene_ground_truth
+    from nlosnet.default_scene import render_scene, scene_ground_truth
+    from nlosnet.geometry import CaptureGeometry
 
-    cfg = CaptureConfig(kind=case["kind"], n_points=case["n"], n_bins=case["bins"],
+    cfg = CaptureGeometry(kind=case["kind"], n_points=case["n"], n_bins=case["bins"],
                         delta_t=case["dt"], laser_spot=(0.25, 0.0))
     cap = render_scene(config=cfg, photons_per_point=None)
     tau = temporal_jitter(torch.as_tensor(cap.transient, dtype=torch.float64)[None],

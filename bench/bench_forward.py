@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from baselines import ThreeBounceOperator, VoxelGrid, wall_grid
+from baselines import Scan, ThreeBounceOperator, VoxelGrid, wall_grid
 
 
 def median_time(fn, repeats: int) -> tuple[float, torch.Tensor]:
@@ -38,7 +38,8 @@ def main() -> None:
     rows = []
     grid = wall_grid(1.0, 32)
     vox = VoxelGrid.regular((-0.5, 0.5), (-0.5, 0.5), (0.3, 1.2), (45, 32, 32))
-    ops = {skip: ThreeBounceOperator("confocal", grid, vox, 256, 0.01, skip_zeros=skip)
+    ops = {skip: ThreeBounceOperator(Scan("confocal", grid, 0.01, 0.0, 256), vox,
+                                     skip_zeros=skip)
            for skip in (True, False)}
     # a sparse scene: two planar patches (2 % of the voxels)
     rho = torch.zeros(1, *vox.shape)

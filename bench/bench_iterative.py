@@ -33,7 +33,8 @@ def capture(n: int, t: int, photons: float = 1e4, seed: int = 0):
     rho[0, 0, n // 4: n // 2, n // 4: n // 2] = 1.0
     rho[0, 1, n // 2: 3 * n // 4, n // 2: 7 * n // 8] = 0.7
     with torch.no_grad():
-        tau = ThreeBounceOperator("confocal", grid, vox, t, dt, 0.0, wall_cosines=True).A(rho)
+        tau = ThreeBounceOperator(Scan("confocal", grid, dt, 0.0, t), vox,
+                                  wall_cosines=True).A(rho)
     tau = tau / tau.sum() * photons * n * n
     g = torch.Generator().manual_seed(seed)
     return scan, torch.poisson(tau, generator=g).float()

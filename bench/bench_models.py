@@ -30,9 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines import registry
+
 LEVELS = {"noise-free": (None, 0.0), "1e4 photons": (1e4, 0.0), "1e3 photons": (1e3, 0.0),
           "1e2 photons": (1e2, 0.0), "1e3 + bg 1": (1e3, 1.0)}
-CLASSICAL = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+CLASSICAL = registry.names(iterative=False)
 
 
 class Acc:

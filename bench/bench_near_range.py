@@ -23,7 +23,9 @@ import time
 
 import numpy as np
 
-METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+from baselines import registry
+
+METHODS = registry.names(iterative=False)  # the direct methods of the registry
 
 
 def random_scene(rng: np.random.Generator) -> tuple:
@@ -71,9 +73,9 @@ def main() -> int:
     args = ap.parse_args()
     import dataclasses
 
-    from nlosnet.default_scene import DEFAULT_CONFIG
+    from nlosnet.geometry import DEFAULT_GEOMETRY
 
-    config = dataclasses.replace(DEFAULT_CONFIG, kind=args.kind, laser_spot=(0.2, 0.0))
+    config = dataclasses.replace(DEFAULT_GEOMETRY, kind=args.kind, laser_spot=(0.2, 0.0))
     rng = np.random.default_rng(args.seed)
     scenes = [random_scene(rng) for _ in range(args.n)]
     two_planes = ((-0.40, 0.40, -0.40, 0.0, 0.45, 0.8), (-0.40, 0.40, 0.0, 0.40, 0.95, 0.8))

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.registry import KINDS
 from data_gen.shapes import (
     DEFAULT_FAMILIES,
     DIGITS,
@@ -31,15 +32,17 @@ from data_gen.shapes import (
     LETTERS,
     PYVISTA_MESHES,
 )
+from nlosnet.geometry import DEFAULT_GEOMETRY
 
-KINDS = ("confocal", "single_laser", "exhaustive")
 SPLITS = ("train", "val", "test")
 
+_G = DEFAULT_GEOMETRY
 DEFAULT_CAPTURE = {
-    "kind": "confocal", "wall_size": 1.0, "n_points": 32, "n_bins": 256, "delta_t": 0.01,
-    "t_start": 0.0, "spp": 1024, "laser_spot": [0.0, 0.0], "device": [0.0, 0.0, 0.25],
+    "kind": _G.kind, "wall_size": _G.wall_size, "n_points": _G.n_points, "n_bins": _G.n_bins,
+    "delta_t": _G.delta_t, "t_start": _G.t_start, "spp": 1024,
+    "laser_spot": list(_G.laser_spot), "device": [0.0, 0.0, 0.25],
 }
-DEFAULT_VOLUME = {"z_min": 0.3, "z_max": 1.2, "half_width": 0.5}
+DEFAULT_VOLUME = {"z_min": _G.z_min, "z_max": _G.z_max, "half_width": _G.wall_size / 2}
 DEFAULT_SCENES = {
     "families": list(DEFAULT_FAMILIES),  # polygon and blob are opt-in
     "held_out": ["digit", "mesh"],  # drawn only in the test split

@@ -9,9 +9,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from eval.settings import CLASSICAL
+from eval.settings import classical
 
-DEFAULT_METHODS = (*CLASSICAL, "shipped")
+
+def default_methods() -> tuple[str, ...]:
+    """``all``: every registered method and the shipped model."""
+    return (*classical(), "shipped")
 
 
 def _methods(text: str) -> list[str]:
@@ -20,7 +23,7 @@ def _methods(text: str) -> list[str]:
         raise argparse.ArgumentTypeError("expected a comma-separated list of methods")
     out = []
     for m in items:
-        out.extend(DEFAULT_METHODS if m == "all" else [m])
+        out.extend(default_methods() if m == "all" else [m])
     return list(dict.fromkeys(out))
 
 
@@ -44,6 +47,8 @@ def cmd_eval(args) -> int:
     settings = load_settings(args.settings) if args.settings else None
     if args.defaults_only:
         settings = {"default": [{}]}
+    if args.methods is None:
+        args.methods = list(default_methods())
     results = evaluate(args.data, args.methods, args.out, settings=settings,
                        settings_source=args.settings, n=args.n, noise_n=args.noise_n,
                        photons=args.photons, jitters_ps=args.jitter, figures=args.figures,
@@ -96,6 +101,8 @@ def cmd_stress(args) -> int:
     from nlosnet.io.atomic import atomic_path
     from nlosnet.io.outputs import OutputError, check_paths, claim, run_record
 
+    if args.methods is None:
+        args.methods = list(default_methods())
     out = Path(args.out) if args.out else None
     run = run_record("stress", methods=list(map(str, args.methods)), size=args.size,
                      seed=args.seed, cases=args.cases)
@@ -136,8 +143,8 @@ def register(sub) -> None:
     p.add_argument("--data", nargs="+", required=True,
                    help="dataset files and/or capture files (ground truth of a capture from "
                         "<stem>_gt.h5 beside it)")
-    p.add_argument("--methods", type=_methods, default=list(DEFAULT_METHODS),
-                   help=f"comma-separated: {','.join(CLASSICAL)}, model files (.onnx, .pt), "
+    p.add_argument("--methods", type=_methods, default=None,
+                   help=f"comma-separated: {','.join(classical())}, model files (.onnx, .pt), "
                         f"'shipped' (the shipped model) or 'all' (default: all)")
     p.add_argument("--settings", help="settings sweep YAML (default: the built-in sweep)")
     p.add_argument("--defaults-only", action="store_true",
@@ -170,8 +177,8 @@ def register(sub) -> None:
         description="Run every stress case (dtype, extreme Wiener SNR, zero, huge, saturated "
                     "and hot-pixel counts, few photons, odd/prime sizes, tiny and huge bins) "
                     "for every method; exit 1 if any case fails.")
-    q.add_argument("--methods", type=_methods, default=list(DEFAULT_METHODS),
-                   help=f"comma-separated: {','.join(CLASSICAL)}, model files (.onnx, .pt), "
+    q.add_argument("--methods", type=_methods, default=None,
+                   help=f"comma-separated: {','.join(classical())}, model files (.onnx, .pt), "
                         f"'shipped' or 'all' (default: all)")
     q.add_argument("--size", choices=("small", "full"), default="small",
                    help="small: 12 x 12 scans of 64-160 bins (CI); full: the default "

@@ -44,8 +44,8 @@ def _gt_beside(path: Path, shape) -> dict | None:
     from nlosnet.io.recon import read_reconstruction
 
     rec = read_reconstruction(cand)
-    gt = {"depth": np.asarray(rec["depth"], np.float32), "mask": np.asarray(rec["mask"], bool),
-          "albedo": np.asarray(rec["albedo"], np.float32)}
+    gt = {"depth": np.asarray(rec.depth, np.float32), "mask": np.asarray(rec.mask, bool),
+          "albedo": np.asarray(rec.albedo, np.float32)}
     for name, arr in gt.items():
         if arr.shape != tuple(shape):
             raise CaptureError(f"ground truth {arr.shape} does not match the capture's grid "

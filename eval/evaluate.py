@@ -29,7 +29,8 @@ from eval.records import Records, record_key
 from eval.runners import make_runner, method_key, resolve_method
 from eval.settings import is_model, label, sweep_for
 from nlosnet.errors import NlosError
-from nlosnet.infer import progress_bar, sha256_file
+from nlosnet.infer import progress_bar
+from nlosnet.io.sidecar import sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -179,7 +180,7 @@ def _run_one(runner, section, m, s, level, smp: Sample, noise, seed, save_maps, 
         log.debug("%s", traceback.format_exc())
         rec["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")
         return rec
-    rec["time_s"] = float(o.seconds)
+    rec["time_s"] = float(o.runtime_s)
     if not o.finite():
         rec["error"] = "returned NaN or Inf"
         return rec

@@ -11,29 +11,12 @@ models through onnxruntime (``.onnx``, as ``nlosnet infer``) or torch (``.pt``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from eval.settings import CLASSICAL, SettingsError, is_model
-from nlosnet.infer import repeat_back
+from eval.settings import SettingsError, classical, is_model
+from nlosnet.result import Reconstruction
 
 SHIPPED = "shipped"  # alias of the shipped default model's ONNX file
-
-
-@dataclass
-class Output:
-    """Maps ``(H, W)`` on the capture's grid and the wall time (s)."""
-
-    depth: np.ndarray
-    albedo: np.ndarray
-    mask: np.ndarray
-    seconds: float
-    z: np.ndarray | None = None  # depth planes of a classical reconstruction
-
-    def finite(self) -> bool:
-        return bool(np.isfinite(self.depth).all() and np.isfinite(self.albedo).all())
 
 
 def resolve_method(name: str) -> str:
@@ -43,13 +26,13 @@ def resolve_method(name: str) -> str:
         from nlosnet import zoo
 
         return str(zoo.ZOO / f"{zoo.DEFAULT}.onnx")
-    if name in CLASSICAL:
+    if name in classical():
         return name
     if is_model(name):
         if not Path(name).is_file():
             raise SettingsError(f"{name}: no such model file")
         return str(Path(name))
-    raise SettingsError(f"unknown method {name!r}; expected one of {CLASSICAL}, "
+    raise SettingsError(f"unknown method {name!r}; expected one of {classical()}, "
                         f"{SHIPPED!r} or a model file (.onnx, .pt)")
 
 
@@ -73,17 +56,17 @@ def _pre_bin(cap, setting: dict):
 
 
 class ClassicalRunner:
-    """A classical or iterative method (``nlosnet.reconstruct.METHODS``) through
+    """A classical or iterative method (an entry of :mod:`baselines.registry`) through
     ``reconstruct_capture``."""
 
     kind = "classical"
 
     def __init__(self, method: str):
-        if method not in CLASSICAL:
+        if method not in classical():
             raise SettingsError(f"unknown classical method {method!r}")
         self.method = self.key = method
 
-    def __call__(self, cap, setting: dict) -> Output:
+    def __call__(self, cap, setting: dict) -> Reconstruction:
         from nlosnet.reconstruct import reconstruct_capture
 
         opts = {k: v for k, v in setting.items() if k not in ("space_binning", "time_binning")}
@@ -91,9 +74,9 @@ class ClassicalRunner:
         t0 = time.perf_counter()
         c, f = _pre_bin(cap, setting)
         res = reconstruct_capture(c, self.method, **opts)
-        dt = time.perf_counter() - t0
-        return Output(repeat_back(res.depth, f, shape), repeat_back(res.albedo, f, shape),
-                      repeat_back(res.mask, f, shape), dt, res.z)
+        out = res.repeated(f, shape)
+        out.runtime_s, out.z = time.perf_counter() - t0, res.z
+        return out
 
 
 class ModelRunner:
@@ -112,44 +95,24 @@ class ModelRunner:
         if self.path.suffix == ".onnx":
             from nlosnet.infer import OnnxModel
 
-            self.onnx = OnnxModel(self.path, threads=threads)
-            self.geometry = self.onnx.geometry
+            self.model = OnnxModel(self.path, threads=threads)
         else:
-            import torch
+            from nlosnet.models import CheckpointModel
 
-            from nlosnet.models import load_checkpoint
+            self.model = CheckpointModel(self.path, threads=threads)
+        self.geometry = self.model.geometry
 
-            self.onnx = None
-            self.torch_model = load_checkpoint(self.path)
-            self.geometry = self.torch_model.geometry
-            if threads:
-                torch.set_num_threads(int(threads))
-
-    def _forward(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.onnx is not None:
-            out = self.onnx.run(x[None])
-            return out["depth"][0], out["albedo"][0], out["mask_logit"][0]
-        import torch
-
-        with torch.no_grad():
-            p = self.torch_model(torch.as_tensor(x)[None])[0].numpy()
-        return p[0], p[1], p[2]
-
-    def __call__(self, cap, setting: dict) -> Output:
-        from nlosnet.infer import fit_capture
+    def __call__(self, cap, setting: dict) -> Reconstruction:
+        from nlosnet.infer import infer_capture
 
         if setting.get("threads") not in (None, self.threads):
             raise SettingsError(f"{self.key}: threads is fixed when the model is loaded")
         shape = cap.grid_shape
         t0 = time.perf_counter()
-        c, f0 = _pre_bin(cap, setting)
-        fit = fit_capture(c, self.geometry)
-        depth, albedo, logit = self._forward(fit.transient)
-        dt = time.perf_counter() - t0
-        f = f0 * fit.space_factor
-        return Output(repeat_back(np.asarray(depth, np.float32), f, shape),
-                      repeat_back(np.asarray(albedo, np.float32), f, shape),
-                      repeat_back(np.asarray(logit) > 0, f, shape), dt)
+        c, f = _pre_bin(cap, setting)
+        out = infer_capture(c, self.model).repeated(f, shape)
+        out.runtime_s = time.perf_counter() - t0
+        return out
 
 
 def make_runner(method: str, setting: dict | None = None):

@@ -6,11 +6,11 @@ setting may hold:
 - for every method: ``space_binning`` (sum ``f x f`` blocks of scan points before the
   reconstruction, the maps are repeated back to the capture's grid: a coarser lateral
   resolution) and ``time_binning`` (sum ``k`` consecutive bins: a coarser time resolution);
-- for the classical methods, the keyword arguments of
+- for the registered methods, the keyword arguments of
   :func:`nlosnet.reconstruct.reconstruct_capture`: ``depth_planes``, ``zmin``, ``zmax``,
-  ``dtype``, ``mask_fraction``, ``subtract_background``, and the method options of
-  :class:`baselines.methods.Reconstructor` (lct ``snr``, pf/rsd ``wavelength`` and
-  ``cycles``, fbp ``filter`` and ``sigma``, ...);
+  ``dtype``, ``mask_fraction``, ``subtract_background``, and the method's options as its
+  registry entry (:mod:`baselines.registry`) lists and checks them (lct ``snr``, pf/rsd
+  ``wavelength`` and ``cycles``, fbp ``filter`` and ``sigma``, ...);
 - for a model (``*.onnx`` or ``*.pt``): ``threads`` (onnxruntime / torch threads).
 
 The file given to ``nlosnet eval --settings`` is YAML (read with ``yaml.safe_load``, at most
@@ -31,20 +31,22 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from baselines import registry  # torch-free
 from nlosnet.errors import NlosError
-from nlosnet.reconstruct import METHODS as CLASSICAL  # a numpy-only module
 
 COMMON_KEYS = {"space_binning", "time_binning"}
 CLASSICAL_KEYS = {"depth_planes", "zmin", "zmax", "dtype", "mask_fraction",
                   "subtract_background", "max_bins"}
 
 
-def method_options(method: str) -> set[str]:
-    """The options of a classical method, from :data:`baselines.methods.METHOD_OPTIONS`
-    (imported here, not at module import, so that the command line stays torch-free)."""
-    from baselines.methods import METHOD_OPTIONS
+def classical() -> tuple[str, ...]:
+    """The registered methods (:mod:`baselines.registry`), in registry order."""
+    return registry.names()
 
-    return METHOD_OPTIONS[method]
+
+def method_options(method: str) -> set[str]:
+    """The options of a registered method."""
+    return set(registry.get(method).defaults)
 
 
 MODEL_KEYS = {"threads"}
@@ -91,24 +93,29 @@ def validate(method: str, setting, source=None) -> dict:
     if is_model(method):
         allowed = COMMON_KEYS | MODEL_KEYS
     else:
-        if method not in CLASSICAL:
+        if method not in registry.METHODS:
             raise SettingsError(f"{src}unknown method {method!r}; expected one of "
-                                f"{CLASSICAL} or a model file (.onnx, .pt)")
+                                f"{classical()} or a model file (.onnx, .pt)")
         allowed = COMMON_KEYS | CLASSICAL_KEYS | method_options(method)
     unknown = set(setting) - allowed
     if unknown:
         raise SettingsError(f"{src}{method}: unknown option(s) {sorted(unknown)}; expected "
                             f"some of {sorted(allowed)}")
-    for key in ("space_binning", "time_binning", "depth_planes", "threads", "max_bins",
-                "iterations", "inner"):
+    if not is_model(method):
+        entry = registry.get(method)
+        for key in set(setting) & set(entry.defaults):
+            try:
+                entry.option(key).check(setting[key], method)
+            except ValueError as exc:
+                raise SettingsError(f"{src}{exc}") from None
+    for key in ("space_binning", "time_binning", "depth_planes", "threads", "max_bins"):
         if key in setting:
             v = setting[key]
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise SettingsError(f"{src}{method}: {key} must be a positive integer, got "
                                     f"{v!r}")
-    for key in ("snr", "wavelength", "cycles", "sigma", "zmin", "zmax", "mask_fraction",
-                "damp", "relax", "l1", "tv", "rho", "tol"):
-        if key in setting and not (key == "tol" and setting[key] is None):
+    for key in ("zmin", "zmax", "mask_fraction"):
+        if key in setting:
             v = setting[key]
             if isinstance(v, bool) or not isinstance(v, int | float) or not v == v:
                 raise SettingsError(f"{src}{method}: {key} must be a number, got {v!r}")

@@ -72,7 +72,7 @@ def patch_capture(g: Geometry, patch: float = 0.2):
     three-bounce model (wall and surface cosines); returns ``(Capture, patch mask (H, W))``."""
     import torch
 
-    from baselines import ThreeBounceOperator, VoxelGrid
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
     from nlosnet.capture import Capture
     from nlosnet.grids import pixel_centres, wall_grid
 
@@ -84,7 +84,7 @@ def patch_capture(g: Geometry, patch: float = 0.2):
                     torch.tensor([g.z], dtype=torch.float64))
     normals = torch.zeros(*vox.shape, 3, dtype=torch.float64)
     normals[..., 2] = -1.0
-    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox, g.n_bins, g.delta_t, 0.0,
+    op = ThreeBounceOperator(Scan("confocal", grid, g.delta_t, 0.0, g.n_bins), vox,
                              wall_cosines=True, voxel_normals=normals)
     with torch.no_grad():
         y = op.A(torch.ones(1, *vox.shape, dtype=torch.float64))[0].numpy()

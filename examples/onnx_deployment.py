@@ -26,10 +26,10 @@ def main() -> int:
     cap_path = write_capture(out / "default_scene.h5", render_scene())
     model = OnnxModel(zoo.ZOO / f"{zoo.DEFAULT}.onnx")
     rec = infer_files(model, [cap_path], out / "onnx", png=True, progress=False)[0]
-    png = Path(rec["output"]).with_suffix(".png")
+    png = rec.path.with_suffix(".png")
     target = out / "onnx_deployment.png"
     target.write_bytes(png.read_bytes())
-    print(f"{model.name}: {1000 * rec['runtime_s']:.1f} ms -> {rec['output']}, {target}")
+    print(f"{model.name}: {1000 * rec.runtime_s:.1f} ms -> {rec.path}, {target}")
     return 0
 
 

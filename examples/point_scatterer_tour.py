@@ -30,7 +30,7 @@ def main() -> int:
     tau = torch.zeros(1, t, n, n, dtype=torch.float64)
     for x, y, z in points:
         vox = VoxelGrid(torch.tensor([x]), torch.tensor([y]), torch.tensor([z]))
-        op = ThreeBounceOperator("confocal", grid, vox, t, dt, 0.0)
+        op = ThreeBounceOperator(Scan("confocal", grid, dt, 0.0, t), vox)
         tau = tau + op.A(torch.ones(1, 1, 1, 1, dtype=torch.float64))
     tau = tau.float()
     import matplotlib

@@ -23,9 +23,10 @@ def synthetic_stanford(path: Path, n: int) -> Path:
     """The built-in scene as a Stanford ``.mat``: ``rect_data (N, N, T)``, ``width``."""
     import scipy.io
 
-    from nlosnet.default_scene import CaptureConfig, render_scene
+    from nlosnet.default_scene import render_scene
+    from nlosnet.geometry import CaptureGeometry
 
-    cfg = CaptureConfig(n_points=n, n_bins=2048, delta_t=0.0012)
+    cfg = CaptureGeometry(n_points=n, n_bins=2048, delta_t=0.0012)
     cap = render_scene(config=cfg, samples_per_m=2 * n, photons_per_point=2e3)
     from nlosnet.io.stanford import transient_to_rect
 
@@ -43,8 +44,11 @@ def main() -> int:
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    from baselines.registry import names
     from nlosnet.io import read_capture
-    from nlosnet.reconstruct import METHODS, reconstruct_capture
+    from nlosnet.reconstruct import reconstruct_capture
+
+    METHODS = names()
 
     path = Path(args.capture) if args.capture else REAL / "data_exit_sign.mat"
     if args.small or not path.exists():

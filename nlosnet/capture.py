@@ -31,13 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from baselines.registry import KINDS  # the one definition (torch-free)
 from nlosnet.errors import CaptureError
 from nlosnet.grids import C_LIGHT, plus_z_normals
 
 log = logging.getLogger(__name__)
-
-KINDS = ("confocal", "single_laser", "exhaustive")
-"""The capture kinds."""
 
 _COUNT_DTYPES = (np.floating, np.integer, np.bool_)
 
@@ -290,6 +288,18 @@ class Capture:
     def replace(self, **changes) -> Capture:
         """A copy with some fields replaced (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    def to_scan(self):
+        """The :class:`baselines.geometry.Scan` of this capture: the geometry every operator
+        and method takes (imports torch)."""
+        import torch
+
+        from baselines.geometry import Scan
+
+        lg = None if self.kind == "confocal" else torch.as_tensor(self.laser_grid_xyz,
+                                                                   dtype=torch.float64)
+        return Scan(self.kind, torch.as_tensor(self.sensor_grid_xyz, dtype=torch.float64),
+                    self.delta_t, self.t_start, self.n_bins, lg)
 
     def to_tensor(self, device=None, dtype=None, batch: bool = False):
         """The transient as a torch tensor (imports torch).

@@ -182,7 +182,8 @@ def cmd_convert(args) -> int:
 
 
 DEMO_FILES = ("default_scene.h5", "default_scene_gt.h5", "default_scene_lct.h5",
-              "default_scene_lct.png", "demo_scenes.h5")
+              "default_scene_lct.png", "model/default_scene.h5", "model/default_scene.png",
+              "demo_scenes.h5")
 
 
 def progress_wanted(args) -> bool:
@@ -193,10 +194,11 @@ def progress_wanted(args) -> bool:
 def cmd_demo(args) -> int:
     import time
 
-    from nlosnet.default_scene import DEFAULT_CONFIG, render_scene, scene_ground_truth
+    from nlosnet.default_scene import render_scene, scene_ground_truth
+    from nlosnet.geometry import DEFAULT_GEOMETRY
     from nlosnet.io import write_capture
     from nlosnet.io.outputs import check_paths, claim, run_record
-    from nlosnet.io.recon import write_reconstruction
+    from nlosnet.result import Reconstruction
 
     out = Path(args.out)
     check_paths({}, folders={"--out": out})
@@ -209,11 +211,11 @@ def cmd_demo(args) -> int:
     log.info("rendered the built-in scene in %.2f s", time.perf_counter() - t0)
     cap_path = write_capture(out / "default_scene.h5", cap)
     depth, mask, albedo = scene_ground_truth()
-    write_reconstruction(out / "default_scene_gt.h5", depth, mask, albedo,
-                         method="ground_truth", runtime_s=None,
-                         metadata={"scene": cap.metadata["scene"], "run": run})
-    print(f"demo: rendered the built-in hidden scene ({DEFAULT_CONFIG.n_points}x"
-          f"{DEFAULT_CONFIG.n_points} confocal scan, {DEFAULT_CONFIG.n_bins} bins) -> "
+    Reconstruction("ground_truth", depth, albedo, mask,
+                   metadata={"scene": cap.metadata["scene"], "run": run}).write(
+        out / "default_scene_gt.h5")
+    print(f"demo: rendered the built-in hidden scene ({DEFAULT_GEOMETRY.n_points}x"
+          f"{DEFAULT_GEOMETRY.n_points} confocal scan, {DEFAULT_GEOMETRY.n_bins} bins) -> "
           f"{cap_path}")
     print(f"demo: ground truth -> {out / 'default_scene_gt.h5'}")
     print()
@@ -255,14 +257,13 @@ def _demo_reconstruct(cap, out: Path, depth, mask, run: dict, args) -> None:
     import numpy as np
 
     from nlosnet.figures import reconstruction_figure
-    from nlosnet.reconstruct import reconstruct_capture, write_result
+    from nlosnet.reconstruct import reconstruct_capture
 
     def rmse(d):
         return 1000 * float(np.sqrt(np.mean((d[mask] - depth[mask]) ** 2)))
 
     res = reconstruct_capture(cap, "lct")
-    write_result(out / "default_scene_lct.h5", res, extra={"run": run},
-                 sensor_grid=cap.sensor_grid_xyz)
+    res.write(out / "default_scene_lct.h5", extra={"run": run})
     reconstruction_figure(out / "default_scene_lct.png", res.volume, res.z, res.depth,
                           res.albedo, res.mask, cap.sensor_grid_xyz, title="demo: lct",
                           run=run)
@@ -274,45 +275,63 @@ def _demo_reconstruct(cap, out: Path, depth, mask, run: dict, args) -> None:
     if not onnx_path.exists():
         return
     try:
-        from nlosnet.infer import OnnxModel, infer_files
+        from nlosnet.infer import OnnxModel, infer_capture
     except ImportError as exc:  # pragma: no cover - onnxruntime is a core extra
         print(f"demo: skipping the shipped model ({exc})")
         return
-    model = OnnxModel(onnx_path)
-    rec = infer_files(model, [out / "default_scene.h5"], out / "model", png=True,
-                      progress=False, overwrite=args.overwrite)[0]
-    from nlosnet.io.recon import read_reconstruction
+    from nlosnet.figures import maps_figure
 
-    pred = read_reconstruction(rec["output"])
+    model = OnnxModel(onnx_path)
+    pred = infer_capture(cap, model)  # in memory; scored, then written
+    target = out / "model" / "default_scene.h5"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    pred.write(target, extra={"capture": "default_scene.h5", "run": run})
+    g = model.geometry
+    maps_figure(target.with_suffix(".png"), pred.depth, pred.albedo, pred.mask,
+                cap.sensor_grid_xyz, (g.z_min, g.z_max),
+                title=f"default_scene: {model.name} ({pred.runtime_s * 1e3:.1f} ms)", run=run)
     print(f"demo: shipped model {onnx_path.name} (onnxruntime) in "
-          f"{rec['runtime_s'] * 1e3:.1f} ms, depth RMSE on the true mask "
-          f"{rmse(pred['depth']):.1f} mm -> {rec['output']} (+ .png)")
+          f"{pred.runtime_s * 1e3:.1f} ms, depth RMSE on the true mask "
+          f"{rmse(pred.depth):.1f} mm -> {target} (+ .png)")
+
+
+def _add_method_options(p) -> None:
+    """One flag per option of the registered methods (:mod:`baselines.registry`), with the
+    methods that take it and their defaults in its help."""
+    import argparse
+
+    from baselines import registry
+
+    for name, users in registry.option_names().items():
+        opts = [registry.METHODS[m].option(name) for m in users]
+        flag = "--" + name.replace("_", "-")
+        if opts[0].type is bool:
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
+                           dest=f"opt_{name}", help=registry.option_help(name))
+            continue
+        choices = None
+        if all(o.choices for o in opts):
+            choices = tuple(dict.fromkeys(c for o in opts for c in o.choices))
+        p.add_argument(flag, type=opts[0].type, choices=choices, default=None,
+                       dest=f"opt_{name}", metavar=name.upper(),
+                       help=registry.option_help(name))
 
 
 def _method_options(args) -> dict:
-    from nlosnet.reconstruct import ITERATIVE
+    """The method options given on the command line; an option of another method is an
+    error that says which methods take it."""
+    from baselines import registry
 
+    entry = registry.get(args.method)
     opts = {}
-    m = args.method
-    if args.snr is not None:
-        if m != "lct":
-            raise NlosError("--snr applies to --method lct only")
-        opts["snr"] = args.snr
-    if args.filter is not None:
-        if m != "fbp":
-            raise NlosError("--filter applies to --method fbp only")
-        opts["filter"] = args.filter
-    if args.wavelength is not None:
-        if m not in ("pf", "rsd"):
-            raise NlosError("--wavelength applies to --method pf and rsd only")
-        opts["wavelength"] = args.wavelength
-    for name in ("iterations", "warm_start"):
-        val = getattr(args, name)
-        if val is not None:
-            if m not in ITERATIVE:
-                raise NlosError(f"--{name.replace('_', '-')} applies to --method cgls, sart "
-                                f"and admm only")
-            opts[name] = val
+    for name, users in registry.option_names().items():
+        val = getattr(args, f"opt_{name}", None)
+        if val is None:
+            continue
+        if args.method not in users:
+            raise NlosError(f"--{name.replace('_', '-')} applies to --method "
+                            f"{', '.join(users)} only, not {entry.name}")
+        opts[name] = val
     return opts
 
 
@@ -326,7 +345,6 @@ def cmd_reconstruct(args) -> int:
         default_method,
         moveout_warning,
         reconstruct_capture,
-        write_result,
     )
 
     out = Path(args.out)
@@ -362,8 +380,7 @@ def cmd_reconstruct(args) -> int:
     with contextlib.ExitStack() as stack:  # both files, or neither
         tmp_png = stack.enter_context(atomic_path(png)) if png is not None else None
         tmp_out = stack.enter_context(atomic_path(out))
-        write_result(tmp_out, res, with_volume=not args.no_volume, extra=extra,
-                     sensor_grid=cap.sensor_grid_xyz)
+        res.write(tmp_out, with_volume=not args.no_volume, extra=extra)
         if tmp_png is not None:
             from nlosnet.figures import reconstruction_figure
 
@@ -415,9 +432,10 @@ def cmd_infer(args) -> int:
     except InferError as exc:
         records, failed = exc.records, exc
     for r in records:
-        what = "; ".join(r["steps"]) if r["steps"] else "geometry as the model's"
-        cap = r["capture"] + (f"[{r['index']}]" if r["index"] is not None else "")
-        print(f"{cap}: {r['runtime_s'] * 1e3:.1f} ms ({what}) -> {r['output']}")
+        steps, index = r.metadata["fitted"], r.metadata["capture_index"]
+        what = "; ".join(steps) if steps else "geometry as the model's"
+        cap = r.metadata["capture_path"] + (f"[{index}]" if index is not None else "")
+        print(f"{cap}: {r.runtime_s * 1e3:.1f} ms ({what}) -> {r.path}")
     if failed is not None:
         raise failed
     return 0
@@ -494,14 +512,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "for confocal, rsd for single-laser, pf for exhaustive) is "
                                    "used and named.")
     p.add_argument("capture", help="capture file in any supported format")
-    from nlosnet.reconstruct import METHODS  # numpy-only module
+    from baselines import registry  # torch-free
 
-    p.add_argument("--method", choices=METHODS,
+    p.add_argument("--method", choices=registry.names(),
                    help="default: lct for confocal captures, rsd for single-laser ones, pf "
-                        "for exhaustive ones. bp back-projection, fbp filtered BP, pf phasor "
-                        "(Morlet) BP, rsd fast phasor RSD, lct light-cone transform, fk f-k "
-                        "migration; iterative least squares: cgls (Tikhonov), sart, admm "
-                        "(non-negativity, L1, 3-D TV)")
+                        "for exhaustive ones. " + "; ".join(
+                            f"{m.name} {m.summary}" for m in registry.METHODS.values()))
     p.add_argument("--zmin", type=float, help="nearest depth (m; default from the capture)")
     p.add_argument("--zmax", type=float, help="farthest depth (m; default: what the time "
                                               "window reaches)")
@@ -510,14 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="precision of the reconstruction (default float32)")
     p.add_argument("--mask-fraction", type=float, default=0.25,
                    help="mask: albedo above this fraction of its peak (default 0.25)")
-    p.add_argument("--snr", type=float, help="lct: Wiener SNR (default 10)")
-    p.add_argument("--filter", choices=("laplacian_z", "laplacian", "log"),
-                   help="fbp: volume filter (default laplacian)")
-    p.add_argument("--wavelength", type=float, help="pf/rsd: wavelength (m; default twice "
-                                                   "the scan spacing)")
-    p.add_argument("--iterations", type=int, help="cgls/sart/admm: most iterations")
-    p.add_argument("--warm-start", choices=("none", "lct", "fk"),
-                   help="cgls/sart/admm: start from the LCT or f-k solution (confocal)")
+    _add_method_options(p.add_argument_group(
+        "method options", "each applies to the methods it names; defaults from the method "
+                          "registry"))
     p.add_argument("--index", type=int, help="sample of a dataset file (default 0)")
     p.add_argument("--no-volume", action="store_true", help="do not store the volume")
     p.add_argument("--out", required=True, help="output reconstruction .h5")

@@ -1,8 +1,8 @@
 """The default capture configuration and a built-in hidden scene rendered with the forward model.
 
-The default configuration (``docs/concepts.md``): confocal, a 1 m x 1 m wall region centred at
-the origin, 32 x 32 scan points, 256 bins of 1 cm, ``t_start = 0``, hidden objects within
-z in [0.3, 1.2] m.
+It is rendered on :data:`nlosnet.geometry.DEFAULT_GEOMETRY`, the default configuration
+(``docs/concepts.md``, "Defaults"), unless another :class:`~nlosnet.geometry.CaptureGeometry`
+is given.
 
 The built-in scene is a set of Lambertian rectangles parallel to the wall, facing it: a "T"
 at z = 0.55 m and a square at z = 0.85 m. It is rendered by the discretised three-bounce model
@@ -13,48 +13,11 @@ on the scan grid.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from nlosnet.capture import Capture
-from nlosnet.grids import pixel_centres, wall_grid
-
-
-@dataclass(frozen=True)
-class CaptureConfig:
-    """Geometry of a capture: wall side (m), scan points per side, bins, bin width (m);
-    ``laser_spot`` is the wall position (x, y) of a single-laser capture's laser."""
-
-    kind: str = "confocal"
-    wall_size: float = 1.0
-    n_points: int = 32
-    n_bins: int = 256
-    delta_t: float = 0.01
-    t_start: float = 0.0
-    z_min: float = 0.3
-    z_max: float = 1.2
-    laser_spot: tuple[float, float] = (0.0, 0.0)
-
-    def template(self, transient=None) -> Capture:
-        """A :class:`Capture` with this geometry (zero transient unless one is given)."""
-        if transient is None:
-            transient = np.zeros((self.n_bins, self.n_points, self.n_points), np.float32)
-        half = self.wall_size / 2
-        if self.kind not in ("confocal", "single_laser"):
-            raise ValueError(f"kind: expected 'confocal' or 'single_laser', got {self.kind!r}")
-        laser = None
-        if self.kind == "single_laser":
-            laser = np.array([[[self.laser_spot[0], self.laser_spot[1], 0.0]]])
-        return Capture(
-            transient=transient, kind=self.kind, laser_grid_xyz=laser,
-            sensor_grid_xyz=wall_grid(self.wall_size, self.n_points),
-            delta_t=self.delta_t, t_start=self.t_start,
-            volume_bounds=np.array([[-half, -half, self.z_min], [half, half, self.z_max]]),
-        )
-
-
-DEFAULT_CONFIG = CaptureConfig()
+from nlosnet.geometry import DEFAULT_GEOMETRY, CaptureGeometry
+from nlosnet.grids import pixel_centres
 
 # (x_min, x_max, y_min, y_max, z, albedo); y up, x to the right, as seen in figures
 DEFAULT_SCENE = (
@@ -64,7 +27,7 @@ DEFAULT_SCENE = (
 )
 
 
-def scene_ground_truth(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG):
+def scene_ground_truth(rects=DEFAULT_SCENE, config: CaptureGeometry = DEFAULT_GEOMETRY):
     """Depth, mask and albedo ``(H, W)`` of rectangles parallel to the wall.
 
     The ray from each wall pixel centre along +z hits the nearest rectangle that contains
@@ -83,7 +46,7 @@ def scene_ground_truth(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONF
     return depth.astype(np.float32), mask, albedo.astype(np.float32)
 
 
-def render_scene(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG,
+def render_scene(rects=DEFAULT_SCENE, config: CaptureGeometry = DEFAULT_GEOMETRY,
                  samples_per_m: int = 64, photons_per_point: float | None = 1e4,
                  dtype="float64") -> Capture:
     """Render rectangles parallel to the wall with the three-bounce forward model.
@@ -92,7 +55,7 @@ def render_scene(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG,
     ----------
     rects : sequence of tuple
         ``(x_min, x_max, y_min, y_max, z, albedo)`` per rectangle (facing the wall).
-    config : CaptureConfig
+    config : CaptureGeometry
         Capture geometry.
     samples_per_m : int
         Point samples per metre along x and y on each rectangle.
@@ -132,11 +95,8 @@ def render_scene(rects=DEFAULT_SCENE, config: CaptureConfig = DEFAULT_CONFIG,
     normals = torch.zeros(*vox.shape, 3, dtype=torch.float64)
     normals[..., 2] = -1.0
     tmpl = config.template()
-    op = ThreeBounceOperator(
-        config.kind, torch.as_tensor(tmpl.sensor_grid_xyz), vox, config.n_bins,
-        config.delta_t, config.t_start, wall_cosines=True, voxel_normals=normals,
-        laser_grid=None if tmpl.laser_grid_xyz is None else torch.as_tensor(
-            tmpl.laser_grid_xyz))
+    op = ThreeBounceOperator(tmpl.to_scan(), vox, wall_cosines=True,
+                             voxel_normals=normals)
     tdtype = getattr(torch, dtype)
     with torch.no_grad():
         y = op.A(torch.as_tensor(rho, dtype=tdtype)[None])[0].double().numpy()
@@ -169,7 +129,7 @@ DEMO_SCENES = {
 
 
 def write_demo_dataset(path, photons_per_point: float = 1e4, seed: int = 0,
-                       config: CaptureConfig = DEFAULT_CONFIG, run: dict | None = None):
+                       config: CaptureGeometry = DEFAULT_GEOMETRY, run: dict | None = None):
     """The demo's scenes as a dataset file (stacked layout of ``docs/concepts.md``).
 
     Each scene of :data:`DEMO_SCENES` is rendered by :func:`render_scene` (noise-free, scaled

@@ -2,7 +2,7 @@
 
 :func:`export_onnx` writes ``MODEL.onnx`` (input ``transient (batch, T, H, W)``: raw counts
 per bin; outputs ``depth``, ``albedo``, ``mask_logit``, each ``(batch, H, W)``; dynamic batch
-axis) and its sidecar ``MODEL.onnx.json`` (see :data:`nlosnet.infer.SIDECAR_KEYS`): the input
+axis) and its sidecar ``MODEL.onnx.json`` (see :mod:`nlosnet.io.sidecar`): the input
 geometry, the normalisation the graph applies, the model family, the training config and its
 hash, the package version and the sha256 of the ``.onnx`` bytes. Both files are written to
 temporary names, checked (``onnx.checker`` full check, and onnxruntime against torch when
@@ -26,15 +26,12 @@ from pathlib import Path
 
 from nlosnet._version import __version__
 from nlosnet.errors import NlosError
-from nlosnet.infer import sha256_file
 from nlosnet.io.atomic import atomic_path
+from nlosnet.io.sidecar import FORMAT, INPUT, OUTPUTS, sha256_file, sidecar_path
 
 log = logging.getLogger(__name__)
 
 OPSET = 20  # the newest opset of torch's TorchScript-based exporter
-INPUT = "transient"
-OUTPUTS = ("depth", "albedo", "mask_logit")
-FORMAT = "nlosnet-onnx"
 
 
 class ExportError(NlosError):
@@ -167,7 +164,6 @@ def _export_graph(wrapper, example, path: Path, opset: int) -> None:
 def export_run(checkpoint, opset: int) -> dict:
     """The run record of an export (:func:`nlosnet.io.outputs.run_record`): the checkpoint's
     bytes (sha256) and the opset."""
-    from nlosnet.infer import sha256_file
     from nlosnet.io.outputs import run_record
 
     return run_record("export", checkpoint_sha256=sha256_file(checkpoint), opset=int(opset))
@@ -201,7 +197,7 @@ def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
     import onnx
     import torch
 
-    from nlosnet.models import load_checkpoint
+    from nlosnet.models import model_from_checkpoint
 
     ck_path = Path(checkpoint)
     if not ck_path.is_file():
@@ -211,14 +207,14 @@ def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
         raise ExportError(f"{out}: expected a .onnx output file")
     from nlosnet.io.outputs import check_paths, claim
 
-    check_paths({"--out": out, "sidecar": Path(str(out) + ".json")}, {"CHECKPOINT": ck_path})
+    check_paths({"--out": out, "sidecar": sidecar_path(out)}, {"CHECKPOINT": ck_path})
     run = export_run(ck_path, opset)
-    for path in (out, Path(str(out) + ".json")):
+    for path in (out, sidecar_path(out)):
         claim(path, run, overwrite=overwrite, label="--out")
     try:
         ck = torch.load(ck_path, weights_only=True, map_location="cpu")
         config = json.loads(ck["config"])
-        model = load_checkpoint(ck_path)
+        model = model_from_checkpoint(ck)  # one read of the file
     except (KeyError, RuntimeError, ValueError, OSError) as exc:
         raise ExportError(f"{ck_path}: not a readable nlosnet checkpoint ({exc})") from exc
     meta = _training_record(ck_path)
@@ -256,7 +252,7 @@ def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
         out.parent.mkdir(parents=True, exist_ok=True)
         with contextlib.ExitStack() as stack:
             # entered in this order, the .onnx is renamed into place before its sidecar
-            tmp_side = stack.enter_context(atomic_path(Path(str(out) + ".json")))
+            tmp_side = stack.enter_context(atomic_path(sidecar_path(out)))
             tmp = stack.enter_context(atomic_path(out))
             _export_graph(wrapper, example, tmp, opset)
             proto = onnx.load(str(tmp))

@@ -131,21 +131,21 @@ def maps_figure(path, depth: np.ndarray, albedo: np.ndarray, mask: np.ndarray,
     return save_figure(fig, path, title, dpi, run)
 
 
-def figure_of_reconstruction(path, rec: dict, *, title: str = "", run: dict | None = None
+def figure_of_reconstruction(path, rec, *, title: str = "", run: dict | None = None
                              ) -> Path:
-    """The figure of a reconstruction file read back (:func:`nlosnet.io.recon.
-    read_reconstruction`): :func:`reconstruction_figure` when it stores its volume, else
-    :func:`maps_figure`, on the wall positions the file stores (``sensor_grid_xyz``); a
-    file without them is drawn on a grid of unit spacing centred on the wall's origin."""
-    depth, albedo, mask = rec["depth"], rec["albedo"], rec["mask"]
+    """The figure of a :class:`~nlosnet.result.Reconstruction`: :func:`reconstruction_figure`
+    when it holds its volume, else :func:`maps_figure`, on its wall positions
+    (``sensor_grid``); one without them is drawn on a grid of unit spacing centred on the
+    wall's origin."""
+    depth, albedo, mask = rec.depth, rec.albedo, rec.mask
     h, w = depth.shape
-    grid = rec.get("sensor_grid_xyz")
+    grid = rec.sensor_grid
     if grid is None or grid.shape != (h, w, 3):
         grid = np.zeros((h, w, 3))
         grid[..., 0], grid[..., 1] = np.meshgrid(np.arange(w) - (w - 1) / 2,
                                                  np.arange(h) - (h - 1) / 2)
-    if "volume" in rec and "volume_z" in rec and rec["volume"].shape[1:] == depth.shape:
-        return reconstruction_figure(path, rec["volume"], rec["volume_z"], depth, albedo, mask,
+    if rec.volume is not None and rec.z is not None and rec.volume.shape[1:] == depth.shape:
+        return reconstruction_figure(path, rec.volume, rec.z, depth, albedo, mask,
                                      grid, title=title, run=run)
     zr = (float(depth[mask].min()), float(depth[mask].max())) if mask.any() else (0.0, 1.0)
     if zr[1] <= zr[0]:

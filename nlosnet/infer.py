@@ -13,8 +13,6 @@ reconstruction file per capture, ``DIR/<capture stem>.h5``, on the capture's own
 from __future__ import annotations
 
 import glob
-import hashlib
-import json
 import logging
 import time
 from dataclasses import dataclass, field
@@ -23,50 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from nlosnet.errors import CaptureError, NlosError
+from nlosnet.io.sidecar import ModelFileError, check_model_file, read_sidecar
+from nlosnet.result import Reconstruction, repeat_back
 
 log = logging.getLogger(__name__)
 
-SIDECAR_KEYS = ("format", "sha256", "family", "geometry", "input", "outputs")
 MAX_MODEL_BYTES = 1 << 30
-MAX_SIDECAR_BYTES = 16 << 20
 CAPTURE_SUFFIXES = (".h5", ".hdf5", ".hdf", ".mat")
-
-
-class ModelFileError(NlosError):
-    """An ONNX model or sidecar that cannot be used; names the file."""
-
-
-def sha256_file(path) -> str:
-    """Hex sha256 of a file's bytes (read in 1 MiB chunks)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def read_sidecar(path) -> dict:
-    """The sidecar ``MODEL.onnx.json`` of ``path`` (``MODEL.onnx``), checked for its keys."""
-    side = Path(str(path) + ".json")
-    if not side.is_file():
-        raise ModelFileError(f"{side}: missing; an exported model comes with its sidecar "
-                             f"(nlosnet export writes both)")
-    if side.stat().st_size > MAX_SIDECAR_BYTES:
-        raise ModelFileError(f"{side}: larger than {MAX_SIDECAR_BYTES >> 20} MiB")
-    try:
-        data = json.loads(side.read_text())
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise ModelFileError(f"{side}: not valid JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise ModelFileError(f"{side}: expected a JSON object")
-    missing = [k for k in SIDECAR_KEYS if k not in data]
-    if missing:
-        raise ModelFileError(f"{side}: field '{missing[0]}' missing (expected "
-                             f"{', '.join(SIDECAR_KEYS)})")
-    if data["format"] != "nlosnet-onnx":
-        raise ModelFileError(f"{side}: field 'format' is {data['format']!r}, expected "
-                             f"'nlosnet-onnx'")
-    return data
 
 
 def _refuse_non_onnx(path: Path) -> None:
@@ -97,14 +58,14 @@ class OnnxModel:
 
     Attributes
     ----------
-    geometry : nlosnet.models.geometry.ModelGeometry
+    geometry : nlosnet.geometry.CaptureGeometry
         What the model takes.
     sidecar : dict
         The sidecar.
     """
 
     def __init__(self, path, threads: int | None = None):
-        from nlosnet.models.geometry import ModelGeometry
+        from nlosnet.geometry import CaptureGeometry
 
         self.path = Path(path)
         if not self.path.is_file():
@@ -114,13 +75,9 @@ class OnnxModel:
             raise ModelFileError(f"{self.path}: {size} bytes, larger than the 1 GiB limit")
         _refuse_non_onnx(self.path)
         self.sidecar = read_sidecar(self.path)
-        digest = sha256_file(self.path)
-        if digest != self.sidecar["sha256"]:
-            raise ModelFileError(f"{self.path}: sha256 {digest[:16]}... does not match its "
-                                 f"sidecar's field 'sha256' {str(self.sidecar['sha256'])[:16]}"
-                                 f"... (the file was changed, truncated or replaced)")
+        check_model_file(self.path, self.sidecar)
         try:
-            self.geometry = ModelGeometry.from_dict(self.sidecar["geometry"])
+            self.geometry = CaptureGeometry.from_dict(self.sidecar["geometry"])
         except TypeError as exc:
             raise ModelFileError(f"{self.path}.json: field 'geometry' invalid ({exc})") from None
         try:
@@ -162,6 +119,17 @@ class OnnxModel:
     def name(self) -> str:
         return self.path.name
 
+    @property
+    def method(self) -> str:
+        """How its reconstructions name what made them: ``onnx:MODEL.onnx``."""
+        return f"onnx:{self.name}"
+
+    @property
+    def info(self) -> dict:
+        """What its reconstructions record of it."""
+        return {"model": self.name, "model_sha256": self.sidecar["sha256"],
+                "family": self.sidecar["family"]}
+
     def run(self, batch: np.ndarray) -> dict[str, np.ndarray]:
         """``(B, T, H, W)`` counts -> ``{'depth', 'albedo', 'mask_logit'}``, each ``(B, H, W)``."""
         x = np.ascontiguousarray(batch, dtype=np.float32)
@@ -185,18 +153,6 @@ class Fitted:
     steps: list[str] = field(default_factory=list)
 
 
-def repeat_back(a: np.ndarray, f: int, shape: tuple[int, int]) -> np.ndarray:
-    """A map of ``f x f`` scan-point blocks back on a capture's ``shape`` grid: each value
-    repeated ``f`` times along both axes, a trailing partial block padded with edge values."""
-    if f == 1 and a.shape == tuple(shape):
-        return a
-    r = np.repeat(np.repeat(a, f, axis=0), f, axis=1)[: shape[0], : shape[1]]
-    ph, pw = shape[0] - r.shape[0], shape[1] - r.shape[1]
-    if ph or pw:
-        r = np.pad(r, ((0, ph), (0, pw)), mode="edge")
-    return r
-
-
 def _ratio(a: float, b: float, tol: float = 1e-6) -> int | None:
     """``a / b`` when it is a positive integer (to ``tol``), else ``None``."""
     r = a / b
@@ -212,7 +168,7 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
     integer multiple of the model's points per side (``f x f`` blocks summed; the maps come
     back on the capture's grid). The capture's own methods do the work
     (:meth:`~nlosnet.capture.Capture.crop_time`, ``bin_time``, ``bin_space``) and
-    :meth:`ModelGeometry.check` (at the capture's scan resolution) refuses the rest; anything
+    :meth:`CaptureGeometry.check` (at the capture's scan resolution) refuses the rest; anything
     else raises :class:`CaptureError` naming the field.
     """
     import dataclasses
@@ -252,6 +208,56 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
         steps.append(f"{f}x{f} scan points summed into each of {g.n_points}x{g.n_points}; "
                      f"maps repeated back to {h}x{w}")
     return Fitted(np.ascontiguousarray(cap.transient, dtype=np.float32), f, steps)
+
+
+# ---------------------------------------------------------------------- in memory
+def infer_captures(captures, model, sources=None) -> list[Reconstruction]:
+    """Run ``model`` on captures in memory, as one batch: fit each to the model's geometry
+    (:func:`fit_capture`), run, repeat the maps back to each capture's own grid and
+    threshold the mask logit at 0.
+
+    Parameters
+    ----------
+    captures : list of Capture
+    model : OnnxModel or nlosnet.models.CheckpointModel
+        Anything with ``geometry``, ``method``, ``info`` and ``run(batch) -> {'depth',
+        'albedo', 'mask_logit'}``.
+    sources : list, optional
+        Names for error messages (default: each capture's ``source``).
+
+    Returns
+    -------
+    list of Reconstruction
+        ``runtime_s`` is the model call's wall time per capture of the batch; the metadata
+        has the model's ``info`` and the fitting steps (``fitted``). A capture that cannot
+        be fitted raises :class:`~nlosnet.errors.CaptureError` before the model runs.
+    """
+    sources = sources or [None] * len(captures)
+    fits = [fit_capture(c, model.geometry, source=s)
+            for c, s in zip(captures, sources, strict=True)]
+    return run_fitted(captures, fits, model)
+
+
+def run_fitted(captures, fits: list[Fitted], model) -> list[Reconstruction]:
+    """The model on captures already fitted to it (:func:`infer_captures`' second half)."""
+    x = np.stack([f.transient for f in fits])
+    t0 = time.perf_counter()
+    res = model.run(x)
+    dt = (time.perf_counter() - t0) / len(fits)
+    out = []
+    for j, (cap, fit) in enumerate(zip(captures, fits, strict=True)):
+        f, shape = fit.space_factor, cap.grid_shape
+        out.append(Reconstruction(
+            model.method, repeat_back(np.asarray(res["depth"][j], np.float32), f, shape),
+            repeat_back(np.asarray(res["albedo"][j], np.float32), f, shape),
+            repeat_back(np.asarray(res["mask_logit"][j]) > 0, f, shape), dt,
+            metadata={**model.info, "fitted": fit.steps}, sensor_grid=cap.sensor_grid_xyz))
+    return out
+
+
+def infer_capture(capture, model, source=None) -> Reconstruction:
+    """Run ``model`` on one capture in memory (:func:`infer_captures`)."""
+    return infer_captures([capture], model, [source])[0]
 
 
 # ---------------------------------------------------------------------- files
@@ -338,15 +344,15 @@ def progress_bar(total: int, enabled: bool, desc: str):
 
 
 class InferError(NlosError):
-    """Some captures were refused; ``records`` holds those that were written."""
+    """Some captures were refused; ``records`` holds the reconstructions written."""
 
-    def __init__(self, message: str, records: list[dict]):
+    def __init__(self, message: str, records: list):
         super().__init__(message)
         self.records = records
 
 
 def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = False,
-                progress: bool = True, overwrite: bool = False) -> list[dict]:
+                progress: bool = True, overwrite: bool = False) -> list[Reconstruction]:
     """Run ``model`` over captures and write ``out/<stem>.h5`` (and ``.png``) for each.
 
     Every output is checked before the first capture runs (:mod:`nlosnet.io.outputs`): none
@@ -354,10 +360,11 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
     refused unless ``overwrite``. The folder ``out`` is made when the first file is
     written, so a run whose captures are all refused leaves no empty folder.
 
-    Returns one record per capture: ``capture``, ``output``, ``steps`` (what was done to fit
-    it), ``runtime_s`` (the onnxruntime call's wall time per capture of its batch). A capture
-    that cannot be read or fitted is skipped, the others are written, and then
-    :class:`InferError` lists the refused ones (with the records of those written).
+    Returns one :class:`~nlosnet.result.Reconstruction` per capture written (:func:`
+    infer_captures`; ``path`` is the file, ``metadata`` names the capture and holds the
+    fitting steps). A capture that cannot be read or fitted is skipped, the others are
+    written, and then :class:`InferError` lists the refused ones (with the reconstructions
+    of those written).
     """
     from nlosnet.io.outputs import check_paths, claim
 
@@ -377,7 +384,7 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
     check_paths([(label, path) for label, path, _ in files], inputs, folders={"--out": out})
     for label, path, run in files:
         claim(path, run, overwrite=overwrite, label=label)
-    records: list[dict] = []
+    records: list[Reconstruction] = []
     refused: list[str] = []
     bar = progress_bar(len(items), progress, "infer")
     try:
@@ -397,14 +404,9 @@ def infer_files(model: OnnxModel, specs, out, *, batch: int = 1, png: bool = Fal
                 fits.append(fit)
             if not chunk:
                 continue
-            x = np.stack([f.transient for f in fits])
-            t0 = time.perf_counter()
-            res = model.run(x)
-            dt = (time.perf_counter() - t0) / len(chunk)
-            for j, (it, cap, fit) in enumerate(zip(chunk, caps, fits, strict=True)):
-                rec = _write_one(model, it, cap, fit, {k: v[j] for k, v in res.items()}, dt,
-                                 out, png)
-                records.append(rec)
+            results = run_fitted(caps, fits, model)
+            for it, cap, res in zip(chunk, caps, results, strict=True):
+                records.append(_write_one(model, it, cap, res, out, png))
                 bar.update(1)
     finally:
         bar.close()
@@ -423,28 +425,23 @@ def _run_of(model: OnnxModel, it: Item) -> dict:
                       capture=str(it.path.resolve()), index=it.index)
 
 
-def _write_one(model, it, cap, fit, res, dt, out, png) -> dict:
-    from nlosnet.io.recon import write_reconstruction
-
-    f, shape = fit.space_factor, cap.grid_shape
-    depth = repeat_back(res["depth"], f, shape)
-    albedo = repeat_back(res["albedo"], f, shape)
-    mask = repeat_back(res["mask_logit"] > 0, f, shape)
+def _write_one(model, it, cap, res: Reconstruction, out, png) -> Reconstruction:
+    """Write one capture's reconstruction (and figure); returns it with ``path`` set and
+    ``metadata['png']`` when a figure was drawn."""
+    res.metadata.update({"capture": it.path.name, "capture_path": str(it.path),
+                         "capture_index": it.index,
+                         "capture_format": cap.metadata.get("format"),
+                         "run": _run_of(model, it)})
     path = out / f"{it.stem}.h5"
-    meta = {"model": model.name, "model_sha256": model.sidecar["sha256"],
-            "family": model.sidecar["family"], "capture": it.path.name,
-            "capture_index": it.index, "capture_format": cap.metadata.get("format"),
-            "fitted": fit.steps, "run": _run_of(model, it)}
-    write_reconstruction(path, depth, mask, albedo, method=f"onnx:{model.name}",
-                         runtime_s=dt, metadata=meta, sensor_grid=cap.sensor_grid_xyz)
-    rec = {"capture": str(it.path), "index": it.index, "output": str(path),
-           "steps": fit.steps, "runtime_s": dt}
+    res.write(path)
+    res.path = path
     if png:
         from nlosnet.figures import maps_figure
 
-        rec["png"] = str(maps_figure(out / f"{it.stem}.png", depth, albedo, mask,
-                                     cap.sensor_grid_xyz, (model.geometry.z_min,
-                                                           model.geometry.z_max),
-                                     title=f"{it.stem}: {model.name} ({dt * 1e3:.1f} ms)",
-                                     run=meta["run"]))
-    return rec
+        g = model.geometry
+        png_path = maps_figure(out / f"{it.stem}.png", res.depth, res.albedo, res.mask,
+                               cap.sensor_grid_xyz, (g.z_min, g.z_max),
+                               title=f"{it.stem}: {model.name} ({res.runtime_s * 1e3:.1f} ms)",
+                               run=res.metadata["run"])
+        res.metadata["png"] = str(png_path)
+    return res

@@ -32,26 +32,25 @@ import logging
 import math
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from baselines import registry
 from nlosnet.capture import Capture
 from nlosnet.errors import CaptureError
+from nlosnet.result import Reconstruction
 
 log = logging.getLogger(__name__)
 
-ITERATIVE = ("cgls", "sart", "admm")  # the iterative solvers of the linear model
-METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk", *ITERATIVE)
 DEFAULT_MAX_BINS = 512
 DEFAULT_MASK_FRACTION = 0.25
-def moveout_methods(kind: str) -> tuple[str, ...]:
-    """The methods that see a capture of ``kind`` through normal moveout
-    (:func:`baselines.methods.uses_moveout`; imports torch)."""
-    from baselines.methods import uses_moveout
 
-    return tuple(m for m in METHODS if uses_moveout(m, kind))
+
+def methods() -> tuple[str, ...]:
+    """The registered method names (:mod:`baselines.registry`), in registry order."""
+    return registry.names()
 
 
 def default_method(capture: Capture) -> tuple[str, str]:
@@ -84,39 +83,13 @@ def default_method(capture: Capture) -> tuple[str, str]:
 
 def moveout_warning(capture: Capture, method: str) -> str | None:
     """Why ``method`` sees only part of a non-confocal capture (``None`` when it does not)."""
-    if method not in moveout_methods(capture.kind):
+    if not registry.get(method).uses_moveout(capture.kind):
         return None
-    whole = [m for m in METHODS if m not in moveout_methods(capture.kind)]
+    whole = [m for m in methods() if m not in registry.moveout_methods(capture.kind)]
     return (f"{method} on a {capture.kind.replace('_', '-')} capture: normal moveout turns it "
             f"into a virtual confocal scan at the laser-sensor midpoints, so only the hidden "
             f"region in front of those midpoints is imaged; {', '.join(whole)} use the whole "
             f"scan")
-
-
-@dataclass
-class Result:
-    """A reconstruction: maps ``(H, W)`` on the capture's sensor grid, and its volume."""
-
-    method: str
-    depth: np.ndarray
-    albedo: np.ndarray
-    mask: np.ndarray
-    volume: np.ndarray  # (Z, H, W) on the sensor grid
-    z: np.ndarray  # (Z,)
-    runtime_s: float
-    metadata: dict[str, Any] = field(default_factory=dict)
-
-
-def scan_of(capture: Capture):
-    """The :class:`baselines.geometry.Scan` of a capture (imports torch)."""
-    import torch
-
-    from baselines.geometry import Scan
-
-    lg = None if capture.kind == "confocal" else torch.as_tensor(capture.laser_grid_xyz,
-                                                                  dtype=torch.float64)
-    return Scan(capture.kind, torch.as_tensor(capture.sensor_grid_xyz, dtype=torch.float64),
-                capture.delta_t, capture.t_start, capture.n_bins, lg)
 
 
 @contextlib.contextmanager
@@ -221,7 +194,7 @@ def prepare(capture: Capture, zmin: float | None = None, zmax: float | None = No
     if gate is not None and gate > cap.t_start:
         cap = cap.crop_time(path_min=float(gate))
         notes["gated_below_path_m"] = float(gate)
-    scan = scan_of(cap)
+    scan = cap.to_scan()
     vb = cap.volume_bounds
     z_near = None
     if zmin is not None:
@@ -282,14 +255,16 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
                         dtype: str = "float32", device: str = "cpu",
                         mask_fraction: float = DEFAULT_MASK_FRACTION,
                         max_bins: int = DEFAULT_MAX_BINS, subtract_background: bool = True,
-                        near_from_support: bool = True, **options) -> Result:
+                        near_from_support: bool = True, **options) -> Reconstruction:
     """Reconstruct a capture with one classical method.
 
     Parameters
     ----------
     capture : Capture
-        Any kind; lct and fk take non-confocal captures through normal moveout.
-    method : {'bp', 'fbp', 'pf', 'rsd', 'lct', 'fk'}
+        Any kind the method takes (its registry entry: directly or through normal
+        moveout).
+    method : str
+        A registered method (:mod:`baselines.registry`).
     zmin, zmax : float, optional
         Depth range (m); defaults as in the module docstring.
     depth_planes : int, optional
@@ -307,21 +282,21 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
         Start the depth range at the nearest depth the earliest return allows when the
         capture records no hidden-volume bounds (default); ``False``: at the wall.
     **options
-        Method options (:class:`baselines.methods.Reconstructor`).
+        The method's options (its registry entry, with their defaults).
 
     Returns
     -------
-    Result
+    Reconstruction
         ``runtime_s`` is the wall time of building the method and running it, without I/O.
     """
     import torch
 
-    from baselines.maps import MAP_POWER, volume_maps
+    from baselines.maps import volume_maps
     from baselines.methods import Reconstructor
     from baselines.nmo import resample_lateral
 
-    if method not in METHODS:
-        raise CaptureError(f"unknown method {method!r}; expected one of {METHODS}",
+    if method not in registry.METHODS:
+        raise CaptureError(f"unknown method {method!r}; expected one of {methods()}",
                            field="method")
     if dtype not in ("float32", "float64"):
         raise CaptureError(f"dtype must be float32 or float64, got {dtype!r}", field="dtype")
@@ -334,7 +309,7 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
     if background is not None:
         tau = tau - torch.as_tensor(background, dtype=tdtype, device=device)[None, None]
     radiometry = cap.metadata.get("radiometry", "diffuse")
-    scan = scan_of(cap)
+    scan = cap.to_scan()
     t0 = time.perf_counter()
     try:
         with torch.no_grad():
@@ -349,17 +324,19 @@ def reconstruct_capture(capture: Capture, method: str, *, zmin: float | None = N
     runtime = time.perf_counter() - t0
     notes.update({"method_options": {k: v for k, v in options.items()},
                   "radiometry": radiometry, "dtype": dtype, "mask_fraction": mask_fraction,
-                  "map_power": MAP_POWER[method], "depth_planes": int(rec.z.numel()),
+                  "map_power": registry.get(method).map_power, "depth_planes": int(rec.z.numel()),
                   "kind": capture.kind})
     log.info("%s: %s reconstruction in %.3f s (%d planes over [%.3g, %.3g] m)",
              capture.source or "capture", method, runtime, rec.z.numel(), *z_range)
-    return Result(method, maps.depth[0].cpu().numpy().astype(np.float32),
-                  maps.albedo[0].cpu().numpy().astype(np.float32), maps.mask[0].cpu().numpy(),
-                  vol[0].cpu().numpy().astype(np.float32), rec.z.cpu().numpy(), runtime, notes)
+    return Reconstruction(method, maps.depth[0].cpu().numpy().astype(np.float32),
+                          maps.albedo[0].cpu().numpy().astype(np.float32),
+                          maps.mask[0].cpu().numpy(), runtime,
+                          vol[0].cpu().numpy().astype(np.float32), rec.z.cpu().numpy(), notes,
+                          capture.sensor_grid_xyz)
 
 
 def _no_signal(capture: Capture, cap: Capture, method: str, z_range, depth_planes,
-               notes: dict) -> Result:
+               notes: dict) -> Reconstruction:
     """The result of a capture with no time structure: no object, an empty mask.
 
     Every method would turn a flat histogram into structure (the LCT's mask covered 804 of
@@ -376,20 +353,5 @@ def _no_signal(capture: Capture, cap: Capture, method: str, z_range, depth_plane
                   "kind": capture.kind, "depth_planes": n})
     log.debug("%s: %s; the mask is empty", capture.source or "capture", notes["no_signal"])
     zeros = np.zeros(shape, np.float32)
-    return Result(method, zeros, zeros.copy(), np.zeros(shape, bool),
-                  np.zeros((n, *shape), np.float32), z, 0.0, notes)
-
-
-def write_result(path, result: Result, *, with_volume: bool = True, extra: dict | None = None,
-                 sensor_grid=None):
-    """Write a :class:`Result` as a reconstruction file (``nlosnet.io.recon``)."""
-    from nlosnet.io.recon import write_reconstruction
-
-    meta = dict(result.metadata)
-    if extra:
-        meta.update(extra)
-    return write_reconstruction(path, result.depth, result.mask, result.albedo,
-                                method=result.method, runtime_s=result.runtime_s,
-                                volume=result.volume if with_volume else None,
-                                volume_z=result.z if with_volume else None, metadata=meta,
-                                sensor_grid=sensor_grid)
+    return Reconstruction(method, zeros, zeros.copy(), np.zeros(shape, bool), 0.0,
+                          np.zeros((n, *shape), np.float32), z, notes, capture.sensor_grid_xyz)

@@ -19,7 +19,7 @@ def small_capture(kind: str = "confocal", n: int = 6, n_bins: int = 48, seed: in
     """A capture rendered by the forward model from two point scatterers (wall frame)."""
     import torch
 
-    from baselines import ThreeBounceOperator, VoxelGrid
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
     from nlosnet.capture import Capture
     from nlosnet.grids import wall_grid
 
@@ -33,8 +33,7 @@ def small_capture(kind: str = "confocal", n: int = 6, n_bins: int = 48, seed: in
         laser = np.array([[[0.1, -0.2, 0.0]]])
     elif kind == "exhaustive":
         laser = wall_grid(0.4, 3, 0.2, 2)
-    op = ThreeBounceOperator(kind, torch.as_tensor(grid), vox, n_bins, 0.03, 0.0,
-                             laser_grid=None if laser is None else torch.as_tensor(laser))
+    op = ThreeBounceOperator(Scan(kind, grid, 0.03, 0.0, n_bins, laser), vox)
     y = op.A(rho)[0].numpy()
     rng = np.random.default_rng(seed)
     y = (y / y.max() * 100 + rng.random(y.shape)).astype(dtype)

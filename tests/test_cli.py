@@ -65,13 +65,13 @@ def _stanford_scene():
     bins (which the reader's gate drops) and a scatterer at z = 0.5 m behind it."""
     import torch
 
-    from baselines import ThreeBounceOperator, VoxelGrid
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
     from nlosnet.capture import Capture
     from nlosnet.grids import wall_grid
 
     grid = wall_grid(0.6, 16)
     vox = VoxelGrid(*(torch.tensor([c], dtype=torch.float64) for c in (0.05, -0.05, 0.5)))
-    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox, 1200, 1.2e-3)
+    op = ThreeBounceOperator(Scan("confocal", grid, 1.2e-3, 0.0, 1200), vox)
     y = op.A(torch.ones(1, 1, 1, 1, dtype=torch.float64))[0].numpy()
     y = y / y.max() * 200
     y[20:40] += 3000  # direct light
@@ -151,12 +151,12 @@ def test_demo_renders_and_summarises(tmp_path):
     from nlosnet.io.recon import read_reconstruction
 
     gt = read_reconstruction(tmp_path / "demo" / "default_scene_gt.h5")
-    assert gt["mask"].any() and gt["method"] == "ground_truth"
+    assert gt.mask.any() and gt.method == "ground_truth"
     # the earliest return at a foreground pixel matches the ground-truth depth
-    fg = np.argwhere(gt["mask"] & (gt["depth"] == gt["depth"][gt["mask"]].min()))
+    fg = np.argwhere(gt.mask & (gt.depth == gt.depth[gt.mask].min()))
     iy, ix = fg[len(fg) // 2]  # a pixel in front of the nearest object
     first = np.nonzero(cap.transient[:, iy, ix] > 0)[0][0]
-    assert abs(first - 2 * gt["depth"][iy, ix] / cap.delta_t) <= 1
+    assert abs(first - 2 * gt.depth[iy, ix] / cap.delta_t) <= 1
 
 
 # ----------------------------------------------------------------------- reconstruct
@@ -164,11 +164,11 @@ def _check_recon(path, png, method, shape):
     from nlosnet.io.recon import read_reconstruction
 
     rec = read_reconstruction(path)
-    assert rec["method"] == method and rec["runtime_s"] > 0
-    assert rec["depth"].shape == rec["albedo"].shape == rec["mask"].shape == shape
-    assert rec["mask"].any() and np.isfinite(rec["depth"]).all()
-    assert rec["volume"].shape[1:] == shape
-    assert rec["volume_z"].shape == rec["volume"][:, 0, 0].shape
+    assert rec.method == method and rec.runtime_s > 0
+    assert rec.depth.shape == rec.albedo.shape == rec.mask.shape == shape
+    assert rec.mask.any() and np.isfinite(rec.depth).all()
+    assert rec.volume.shape[1:] == shape
+    assert rec.z.shape == rec.volume[:, 0, 0].shape
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     return rec
 
@@ -183,11 +183,11 @@ def test_reconstruct_every_format(files, tmp_path, fmt, method):
     assert f"{method} in" in proc.stdout and str(out) in proc.stdout
     cap = read_capture(files[fmt])
     rec = _check_recon(out, png, method, cap.sensor_grid_xyz.shape[:2])
-    assert rec["metadata"]["capture_format"] == fmt.split("_")[0]
+    assert rec.metadata["capture_format"] == fmt.split("_")[0]
     if fmt == "stanford_scene":  # gated, and the scatterer found at its depth
-        assert rec["metadata"]["gated_below_path_m"] == pytest.approx(0.72)
-        iy, ix = np.unravel_index(np.argmax(rec["albedo"]), rec["albedo"].shape)
-        assert abs(rec["depth"][iy, ix] - 0.5) < 0.02
+        assert rec.metadata["gated_below_path_m"] == pytest.approx(0.72)
+        iy, ix = np.unravel_index(np.argmax(rec.albedo), rec.albedo.shape)
+        assert abs(rec.depth[iy, ix] - 0.5) < 0.02
 
 
 @pytest.mark.parametrize("method", ["bp", "fbp", "pf", "rsd", "lct", "fk"])
@@ -203,11 +203,11 @@ def test_reconstruct_every_method_finds_the_scatterer(tmp_path, method):
     assert main(["-q", "reconstruct", str(src), "--method", method, "--out", str(out),
                  "--png", "--dtype", "float64", "--zmin", "0.25"]) == 0
     rec = _check_recon(out, png, method, (11, 12))
-    iy, ix = np.unravel_index(np.argmax(rec["albedo"]), rec["albedo"].shape)
+    iy, ix = np.unravel_index(np.argmax(rec.albedo), rec.albedo.shape)
     x, y = cap.sensor_grid_xyz[iy, ix, :2]
     assert abs(x - 0.16) <= 0.07 and abs(y - 0.075) <= 0.07
-    assert abs(rec["depth"][iy, ix] - 0.45) <= 0.025
-    assert rec["metadata"]["dtype"] == "float64"
+    assert abs(rec.depth[iy, ix] - 0.45) <= 0.025
+    assert rec.metadata["dtype"] == "float64"
 
 
 def test_reconstruct_errors_are_one_clear_line(files, tmp_path):

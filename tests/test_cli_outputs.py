@@ -104,12 +104,12 @@ def test_reconstruct_refuses_another_runs_output_and_replaces_its_own(cap_file, 
     first = _sha(out)
     status, _, err = _cli(capsys, "reconstruct", cap_file, "--method", "fk", "--out", out)
     assert status == 2 and "another run" in err and "--overwrite" in err
-    assert _sha(out) == first and read_reconstruction(out)["method"] == "lct"
+    assert _sha(out) == first and read_reconstruction(out).method == "lct"
     # the same run again replaces its own output; --overwrite replaces another's
     assert _cli(capsys, "reconstruct", cap_file, "--method", "lct", "--out", out)[0] == 0
     assert _cli(capsys, "reconstruct", cap_file, "--method", "fk", "--out", out,
                 "--overwrite")[0] == 0
-    assert read_reconstruction(out)["method"] == "fk"
+    assert read_reconstruction(out).method == "fk"
     # a file nlosnet did not write is somebody's data too
     other = tmp_path / "notes.h5"
     other.write_text("my notes")
@@ -318,8 +318,8 @@ def test_reconstruct_without_method_picks_one_for_the_kind(tmp_path, capsys):
         status, out, _ = _cli(capsys, "reconstruct", src, "--out", tmp_path / f"{kind}_r.h5")
         assert status == 0 and f"method {method} (default; {kind.replace('_', '-')}" in out
         rec = read_reconstruction(tmp_path / f"{kind}_r.h5")
-        assert rec["method"] == method
-        assert rec["metadata"]["method_chosen"].startswith("default: ")
+        assert rec.method == method
+        assert rec.metadata["method_chosen"].startswith("default: ")
 
 
 # --------------------------------------------------------- 11. no time structure, no object
@@ -333,8 +333,8 @@ def test_a_capture_without_time_structure_has_an_empty_mask(tmp_path, capsys, va
         status, text, _ = _cli(capsys, "reconstruct", src, "--method", method, "--out", out)
         assert status == 0 and "no signal" in text
         rec = read_reconstruction(out)
-        assert not rec["mask"].any() and np.isfinite(rec["depth"]).all()
-        assert "no_signal" in rec["metadata"]
+        assert not rec.mask.any() and np.isfinite(rec.depth).all()
+        assert "no_signal" in rec.metadata
 
 
 # ----------------------------------------------------------- 12. moveout images a region
@@ -346,7 +346,7 @@ def test_lct_on_a_single_laser_capture_warns(tmp_path, capsys):
     assert status == 0
     warned = [line for line in err.splitlines() if line.startswith("WARNING")]
     assert any("midpoints" in w and "pf" in w and "bp" in w for w in warned), err
-    assert "midpoints" in read_reconstruction(tmp_path / "r.h5")["metadata"]["warning"]
+    assert "midpoints" in read_reconstruction(tmp_path / "r.h5").metadata["warning"]
     status, _, err = _cli(capsys, "reconstruct", src, "--method", "pf", "--out",
                           tmp_path / "p.h5")
     assert status == 0 and "midpoints" not in err

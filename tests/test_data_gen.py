@@ -167,7 +167,7 @@ def test_spad_noise_budget_background_and_seed():
 # --------------------------------------------------------------------------- rendering
 def _forward(result, spec):
     """The forward model of the spec's rectangle, sampled every 4 mm (a surface, not points)."""
-    from baselines import ThreeBounceOperator, VoxelGrid
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
 
     o = spec["objects"][0]
     (w, h), (px, py, pz) = o["size"], o["position"]
@@ -180,10 +180,9 @@ def _forward(result, spec):
     nrm[..., 2] = -1
     cap = spec["capture"]
     lg = result["laser_grid"]
-    op = ThreeBounceOperator(cap["kind"], torch.as_tensor(result["sensor_grid"]), vox,
-                             cap["n_bins"], cap["delta_t"], 0.0,
-                             laser_grid=None if lg is None else torch.as_tensor(lg),
-                             wall_cosines=True, voxel_normals=nrm)
+    op = ThreeBounceOperator(Scan(cap["kind"], result["sensor_grid"], cap["delta_t"], 0.0,
+                                  cap["n_bins"], lg), vox, wall_cosines=True,
+                             voxel_normals=nrm)
     return op.A(torch.ones(1, 1, n_sub, n_sub, dtype=torch.float64))[0].numpy()
 
 
@@ -419,7 +418,7 @@ def test_simulate_writes_a_capture_and_its_ground_truth(tmp_path):
     assert cap.kind == "single_laser" and cap.transient.shape == (128, 16, 16)
     assert cap.transient.sum(0).mean() == pytest.approx(1000, rel=0.05)
     gt = read_reconstruction(tmp_path / "f_gt.h5")
-    assert gt["mask"].sum() > 10 and np.allclose(gt["depth"][gt["mask"]], 0.6, atol=1e-4)
+    assert gt.mask.sum() > 10 and np.allclose(gt.depth[gt.mask], 0.6, atol=1e-4)
 
 
 @sim

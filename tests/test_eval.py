@@ -92,11 +92,12 @@ def demo_data(tmp_path_factory):
 
 def _other_geometry_capture(folder):
     """A capture the shipped model must refuse (16 x 16 scan), with ground truth beside."""
-    from nlosnet.default_scene import CaptureConfig, render_scene, scene_ground_truth
+    from nlosnet.default_scene import render_scene, scene_ground_truth
+    from nlosnet.geometry import CaptureGeometry
     from nlosnet.io import write_capture
     from nlosnet.io.recon import write_reconstruction
 
-    cfg = CaptureConfig(n_points=16, n_bins=128, delta_t=0.02)
+    cfg = CaptureGeometry(n_points=16, n_bins=128, delta_t=0.02)
     p = write_capture(folder / "small16.h5", render_scene(config=cfg, samples_per_m=32))
     d, m, a = scene_ground_truth(config=cfg)
     write_reconstruction(folder / "small16_gt.h5", d, m, a, method="ground_truth",
@@ -262,11 +263,13 @@ def test_every_stress_case_passes_or_is_rejected_with_a_reason():
 def test_stress_catches_a_nan(monkeypatch):
     """A method that returns NaN fails the case: the check is not vacuous."""
     from eval import stress as S
-    from eval.runners import ClassicalRunner, Output
+    from eval.runners import ClassicalRunner
+    from nlosnet.result import Reconstruction
 
     def broken(self, cap, setting):
         h, w = cap.grid_shape
-        return Output(np.full((h, w), np.nan), np.zeros((h, w)), np.zeros((h, w), bool), 0.0)
+        return Reconstruction("x", np.full((h, w), np.nan), np.zeros((h, w)),
+                              np.zeros((h, w), bool), 0.0)
 
     monkeypatch.setattr(ClassicalRunner, "__call__", broken)
     res = S.stress(["lct"], cases=("hot_pixel", "prime_bins"), progress=False)

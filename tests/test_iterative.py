@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from baselines import Scan, ThreeBounceOperator, VoxelGrid
-from baselines.iterative import admm, cgls, grad3, grad3_adjoint, sart
+from baselines.iterative import admm, cgls, sart
 from baselines.iterative_methods import IterativeReconstruction, LightConeOperator
 from baselines.maps import volume_maps
 from baselines.methods import Reconstructor
@@ -34,32 +34,10 @@ def scene():
     i1, i2 = int(len(z) * 0.2), int(len(z) * 0.6)
     rho[0, i1, 3:7, 4:8] = 1.0
     rho[0, i2, 7:10, 1:4] = 0.8
-    tau = ThreeBounceOperator("confocal", grid, vox, t, dt, 0.0).A(rho)
+    tau = ThreeBounceOperator(Scan("confocal", grid, dt, 0.0, t), vox).A(rho)
     mask = rho[0].amax(0) > 0
     depth = z[rho[0].argmax(0)]
     return scan, op, tau, mask, depth
-
-
-@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_grad3_adjoint(dtype):
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(2, 5, 4, 3, generator=g, dtype=torch.float64).to(dtype)
-    d = torch.randn(2, 3, 5, 4, 3, generator=g, dtype=torch.float64).to(dtype)
-    lhs, rhs = _dot(grad3(x), d), _dot(x, grad3_adjoint(d))
-    assert abs(lhs - rhs) <= TOL[dtype] * max(abs(lhs), 1.0)
-
-
-@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_light_cone_operator_adjoint(scene, dtype):
-    _, op, _, _, _ = scene
-    g = torch.Generator().manual_seed(1)
-    shape = (2, op.lct.m, *op.lct.hw)
-    x = torch.randn(*shape, generator=g, dtype=torch.float64).to(dtype)
-    y = torch.randn(*shape, generator=g, dtype=torch.float64).to(dtype)
-    lhs, rhs = _dot(op.A(x), y), _dot(x, op.A_adjoint(y))
-    assert abs(lhs - rhs) <= TOL[dtype] * abs(lhs)
-    # the norm bound: ||A x|| <= sigma ||x||
-    assert float(op.A(x).norm()) <= op.norm(dtype) * float(x.norm()) * (1 + 1e-6)
 
 
 def _normalised(op):
@@ -223,7 +201,7 @@ def test_reconstruct_cli_runs_the_solvers(tmp_path):
         assert main(["reconstruct", str(p), "--method", method, "--iterations", "5",
                      "--out", str(out)]) == 0
         rec = read_reconstruction(out)
-        assert rec["method"] == method and np.isfinite(rec["depth"]).all()
-        assert rec["metadata"]["method_options"] == {"iterations": 5}
+        assert rec.method == method and np.isfinite(rec.depth).all()
+        assert rec.metadata["method_options"] == {"iterations": 5}
     assert main(["reconstruct", str(p), "--method", "lct", "--iterations", "5", "--out",
                  str(tmp_path / "x.h5")]) == 2

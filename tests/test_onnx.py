@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 import torch
 
-from nlosnet.models import MODELS, ModelGeometry, build_model
+from nlosnet.models import MODELS, CaptureGeometry, build_model
 
 from conftest import REAL_DATA, REPO
 
 onnx = pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 
-GEOM = ModelGeometry(wall_size=0.8, n_points=8, n_bins=64, delta_t=0.03, z_min=0.3,
+GEOM = CaptureGeometry(wall_size=0.8, n_points=8, n_bins=64, delta_t=0.03, z_min=0.3,
                      z_max=0.9)
 TINY = {"unet": {"base": 8, "levels": 2, "depth_bins": 8, "evidence": True},
         "physics": {"base": 8, "levels": 2, "planes": 8, "norm": "batch"},
@@ -47,7 +47,7 @@ def _checkpoint(path, family, seed=0, geometry=GEOM, options=None):
 def _capture(geometry=GEOM, factor=1, bin_div=1, extra_bins=0, seed=0):
     """A confocal capture of two patches rendered by the forward model, Poisson noise; a scan
     ``factor`` times finer, bins ``bin_div`` times narrower, ``extra_bins`` more bins."""
-    from baselines import ThreeBounceOperator, VoxelGrid
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
     from nlosnet.capture import Capture
     from nlosnet.grids import wall_grid
 
@@ -61,8 +61,8 @@ def _capture(geometry=GEOM, factor=1, bin_div=1, extra_bins=0, seed=0):
     rho[0, 1, n // 4:n // 2, n // 4:n // 2] = 1.0
     rho[0, 4, n // 2:3 * n // 4, n // 2:n] = 0.6
     dt = g.delta_t / bin_div
-    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox,
-                             g.n_bins * bin_div + extra_bins, dt)
+    op = ThreeBounceOperator(Scan("confocal", grid, dt, 0.0, g.n_bins * bin_div + extra_bins),
+                             vox)
     y = op.A(rho)[0].numpy()
     y = y / y.sum(0).mean() * 1e3 + 0.01
     counts = np.random.default_rng(seed).poisson(y).astype(np.float32)
@@ -237,15 +237,15 @@ def test_infer_fits_captures_and_writes_maps_on_their_own_grid(exported, tmp_pat
     assert names == sorted(["fine.h5", "fine.png", "plain.h5", "plain.png",
                             *[f"set_{i:05d}{e}" for i in range(n) for e in (".h5", ".png")]])
     rec = read_reconstruction(out / "fine.h5")
-    assert rec["depth"].shape == rec["mask"].shape == (16, 16)
-    assert rec["method"] == "onnx:physics.onnx" and rec["runtime_s"] > 0
-    assert rec["metadata"]["fitted"] and rec["metadata"]["model_sha256"]
+    assert rec.depth.shape == rec.mask.shape == (16, 16)
+    assert rec.method == "onnx:physics.onnx" and rec.runtime_s > 0
+    assert rec.metadata["fitted"] and rec.metadata["model_sha256"]
     model = OnnxModel(path)
     fit = fit_capture(fine, model.geometry)
     direct = model.run(fit.transient)["depth"][0]
-    np.testing.assert_allclose(rec["depth"][::2, ::2], direct, atol=1e-6)  # batch 2 vs 1
-    np.testing.assert_array_equal(rec["depth"][::2, ::2], rec["depth"][1::2, 1::2])
-    same = [read_reconstruction(out / f"set_{i:05d}.h5")["depth"] for i in range(n)]
+    np.testing.assert_allclose(rec.depth[::2, ::2], direct, atol=1e-6)  # batch 2 vs 1
+    np.testing.assert_array_equal(rec.depth[::2, ::2], rec.depth[1::2, 1::2])
+    same = [read_reconstruction(out / f"set_{i:05d}.h5").depth for i in range(n)]
     np.testing.assert_allclose(same[0], same[2], atol=1e-6)  # batch of 2, then of 1
 
 
@@ -312,8 +312,10 @@ def test_inference_never_imports_torch(exported, tmp_path):
             "from nlosnet.cli import main\n"
             f"rc = main(['infer', {str(path)!r}, {str(tmp_path / 'c.h5')!r}, '--out', "
             f"{str(tmp_path / 'out')!r}, '--no-progress'])\n"
-            "heavy = [m for m in ('torch', 'baselines', 'kornia', 'scipy', 'skimage') "
+            "heavy = [m for m in ('torch', 'kornia', 'scipy', 'skimage') "
             "if sys.modules.get(m) is not None]\n"
+            "heavy += [m for m in sys.modules if m.startswith('baselines.') "
+            "and m != 'baselines.registry']\n"
             "print('imported:', heavy); sys.exit(rc or (1 if heavy else 0))\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=REPO, timeout=300)

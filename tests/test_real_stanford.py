@@ -102,7 +102,7 @@ def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
     bright part (albedo >= 0.5 of the peak) covers under half the wall, its centroid lies in
     the middle 60 % of the wall, and its depth lies well inside the depth range."""
     from nlosnet.figures import reconstruction_figure
-    from nlosnet.reconstruct import reconstruct_capture, write_result
+    from nlosnet.reconstruct import reconstruct_capture
 
     cap = read_capture(REAL_DATA / name)
     res = reconstruct_capture(cap, method)
@@ -118,7 +118,7 @@ def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
     assert z0 + 0.1 * (z1 - z0) < depth < z1 - 0.1 * (z1 - z0), (depth, z0, z1)
     out = _figure_dir(tmp_path)
     stem = f"{name.removesuffix('.mat')}_{method}"
-    write_result(out / f"{stem}.h5", res, with_volume=False)
+    res.write(out / f"{stem}.h5", with_volume=False)
     png = reconstruction_figure(out / f"{stem}.png", res.volume, res.z, res.depth,
                                 res.albedo, res.mask, cap.sensor_grid_xyz,
                                 title=f"{name}: {method} ({res.runtime_s:.2f} s)")

@@ -4,9 +4,13 @@ background and signal-support handling, and clear errors."""
 import numpy as np
 import pytest
 
-from nlosnet.default_scene import CaptureConfig, render_scene, scene_ground_truth
+from baselines.registry import names
+from nlosnet.default_scene import render_scene, scene_ground_truth
 from nlosnet.errors import CaptureError
-from nlosnet.reconstruct import METHODS, reconstruct_capture, signal_support
+from nlosnet.geometry import CaptureGeometry
+from nlosnet.reconstruct import reconstruct_capture, signal_support
+
+METHODS = names()
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +36,7 @@ def test_every_method_runs_with_no_options_on_the_default_scene(default_capture,
 
 
 def test_background_is_measured_outside_the_signal_and_subtracted():
-    cfg = CaptureConfig()
+    cfg = CaptureGeometry()
     cap = render_scene(config=cfg)
     clean = reconstruct_capture(cap, "lct")
     per_bin = cap.transient.sum(0).mean() / cfg.n_bins  # background as large as the signal
@@ -55,7 +59,7 @@ def test_background_is_measured_outside_the_signal_and_subtracted():
 def test_depth_range_ends_where_the_signal_does():
     """Without hidden-volume bounds, the far end of the depth range follows the latest
     return instead of the end of the time window."""
-    cfg = CaptureConfig(n_bins=400)
+    cfg = CaptureGeometry(n_bins=400)
     cap = render_scene(config=cfg).replace(volume_bounds=None)
     res = reconstruct_capture(cap, "fk")
     hi = res.metadata["z_range_m"][1]

@@ -15,11 +15,11 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from nlosnet.models import MODELS, ModelGeometry, build_model
+from nlosnet.models import MODELS, CaptureGeometry, build_model
 
 from conftest import REPO
 
-GEOM = ModelGeometry(wall_size=0.8, n_points=8, n_bins=64, delta_t=0.03, z_min=0.3,
+GEOM = CaptureGeometry(wall_size=0.8, n_points=8, n_bins=64, delta_t=0.03, z_min=0.3,
                      z_max=0.9)
 TINY = {"unet": {"base": 8, "levels": 2}, "physics": {"base": 8, "levels": 2, "planes": 8},
         "unrolled": {"base": 8, "levels": 2, "planes": 8, "iterations": 2}}
@@ -27,7 +27,7 @@ TINY = {"unet": {"base": 8, "levels": 2}, "physics": {"base": 8, "levels": 2, "p
 
 def _dataset(path, n, seed):
     """Rectangles at random depths rendered by the forward model, with ground truth."""
-    from baselines import ThreeBounceOperator, VoxelGrid
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
     from nlosnet.capture import Capture
     from nlosnet.grids import wall_grid
     from nlosnet.io.nlosnet_h5 import write_dataset
@@ -37,8 +37,7 @@ def _dataset(path, n, seed):
     c = grid[0, :, 0]
     zs = np.linspace(0.35, 0.85, 11)
     vox = VoxelGrid(torch.as_tensor(c), torch.as_tensor(c), torch.as_tensor(zs))
-    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox, GEOM.n_bins,
-                             GEOM.delta_t)
+    op = ThreeBounceOperator(Scan("confocal", grid, GEOM.delta_t, 0.0, GEOM.n_bins), vox)
     clean, depth, mask, albedo, specs = [], [], [], [], []
     for _ in range(n):
         rho = np.zeros((11, 8, 8))
@@ -393,7 +392,7 @@ def test_a_model_refuses_a_capture_of_another_geometry():
     from nlosnet.errors import CaptureError
     from nlosnet.grids import wall_grid
 
-    g = ModelGeometry()
+    g = CaptureGeometry()
     ok = Capture(transient=np.zeros((256, 32, 32), np.float32), kind="confocal",
                  sensor_grid_xyz=wall_grid(1.0, 32), delta_t=0.01)
     g.check(ok)
@@ -466,7 +465,7 @@ def test_input_helpers_keep_the_transient_linear_and_find_each_points_peak():
     )
     from nlosnet.models.unet import MapsHead, add_evidence, evidence_gain, point_profiles
 
-    g = ModelGeometry()  # 2 z_min = 0.6 m of path, less 0.06 m: bins [0, 54) are empty
+    g = CaptureGeometry()  # 2 z_min = 0.6 m of path, less 0.06 m: bins [0, 54) are empty
     assert early_bins(g) == 54 and early_bins(GEOM) == 18
     gen = torch.Generator().manual_seed(0)
     signal = torch.rand(2, 64, 3, 3, generator=gen, dtype=torch.float64)
@@ -551,7 +550,7 @@ def test_a_dataset_of_several_files_concatenates_them_and_refuses_another_geomet
 
 
 def test_transpose_augmentation_swaps_transient_and_maps_together(data):
-    from baselines import ThreeBounceOperator, VoxelGrid
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
     from nlosnet.grids import wall_grid
     from train.data import DatasetArrays, batches
 
@@ -559,8 +558,7 @@ def test_transpose_augmentation_swaps_transient_and_maps_together(data):
     grid = wall_grid(GEOM.wall_size, GEOM.n_points)
     c = torch.as_tensor(grid[0, :, 0])
     vox = VoxelGrid(c, c, torch.linspace(0.35, 0.85, 5, dtype=torch.float64))
-    op = ThreeBounceOperator("confocal", torch.as_tensor(grid), vox, GEOM.n_bins,
-                             GEOM.delta_t)
+    op = ThreeBounceOperator(Scan("confocal", grid, GEOM.delta_t, 0.0, GEOM.n_bins), vox)
     rho = torch.rand(1, 5, 8, 8, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     rho[..., :4] *= 0.1  # not symmetric itself
     swapped_scene, swapped_data = op.A(rho.transpose(-1, -2)), op.A(rho).transpose(-1, -2)
@@ -804,12 +802,12 @@ _SHARDED_CACHE = """
 import sys
 import torch
 import torch.distributed as dist
-from nlosnet.models import ModelGeometry, build_model
+from nlosnet.models import CaptureGeometry, build_model
 from train.data import DatasetArrays, PreparedCache
 
 dist.init_process_group("gloo")
 rank, world = dist.get_rank(), dist.get_world_size()
-geom = ModelGeometry(**{geom!r})
+geom = CaptureGeometry(**{geom!r})
 model = build_model("physics", geom, **{options!r}).eval()
 cache = PreparedCache(DatasetArrays({train!r}), model.prepare, 3, {photons!r}, {background!r},
                       seed=0, rank=rank, world=world)

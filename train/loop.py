@@ -198,7 +198,7 @@ def _finish(acc: dict) -> dict:
 
 
 def geometry_of(data: DatasetArrays):
-    from nlosnet.models import ModelGeometry
+    from nlosnet.models import CaptureGeometry
 
     cap = data.geometry_capture
     grid = cap.sensor_grid_xyz
@@ -206,7 +206,7 @@ def geometry_of(data: DatasetArrays):
     spacing = float(grid[0, 1, 0] - grid[0, 0, 0])
     vb = cap.volume_bounds
     z0, z1 = (0.3, 1.2) if vb is None else (float(vb[0][2]), float(vb[1][2]))
-    return ModelGeometry(wall_size=spacing * n, n_points=n, n_bins=cap.n_bins,
+    return CaptureGeometry(wall_size=spacing * n, n_points=n, n_bins=cap.n_bins,
                          delta_t=float(cap.delta_t), t_start=float(cap.t_start), z_min=z0,
                          z_max=z1, kind=cap.kind)
 

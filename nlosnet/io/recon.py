@@ -64,24 +64,26 @@ def write_reconstruction(path, depth, mask, albedo, *, method: str, runtime_s: f
     return path
 
 
-def read_reconstruction(path) -> dict:
-    """Read a reconstruction file into a dict of arrays plus ``method``, ``runtime_s``."""
+def read_reconstruction(path):
+    """Read a reconstruction file as a :class:`~nlosnet.result.Reconstruction` (shapes,
+    NaN/Inf and missing fields checked; the error names the file and the field)."""
+    from nlosnet.result import Reconstruction
+
     with open_h5(path) as h5:
-        out = {name: read_array(h5, name, path, ndim=(2,)) for name in MAPS}
-        for name in ("volume", "volume_z", "sensor_grid_xyz"):
-            arr = read_array(h5, name, path, required=False)
-            if arr is not None:
-                out[name] = arr
-        out["method"] = str(h5.attrs.get("method", ""))
-        out["runtime_s"] = float(h5.attrs.get("runtime_s", float("nan")))
-        out["metadata"] = json.loads(h5.attrs.get("metadata", "{}"))
-    shape = out["depth"].shape
+        maps = {name: read_array(h5, name, path, ndim=(2,)) for name in MAPS}
+        extra = {name: read_array(h5, name, path, required=False)
+                 for name in ("volume", "volume_z", "sensor_grid_xyz")}
+        method = str(h5.attrs.get("method", ""))
+        runtime = float(h5.attrs.get("runtime_s", float("nan")))
+        meta = json.loads(h5.attrs.get("metadata", "{}"))
+    shape = maps["depth"].shape
     for name in MAPS:
-        if out[name].shape != shape:
-            raise CaptureError(f"expected {shape} like 'depth', got {out[name].shape}",
+        if maps[name].shape != shape:
+            raise CaptureError(f"expected {shape} like 'depth', got {maps[name].shape}",
                                file=path, field=name)
-    out["mask"] = out["mask"].astype(bool)
-    return out
+    return Reconstruction(method, maps["depth"], maps["albedo"], maps["mask"].astype(bool),
+                          runtime, extra["volume"], extra["volume_z"], meta,
+                          extra["sensor_grid_xyz"], Path(path))
 
 
 def is_reconstruction(path) -> bool:
@@ -105,23 +107,23 @@ def is_reconstruction(path) -> bool:
         return False
 
 
-def summarise_reconstruction(rec: dict) -> dict:
-    """What ``nlosnet info`` prints of a reconstruction (:func:`read_reconstruction`'s
-    dict): method, capture, run time, map shape, mask size, depths and albedo on the mask,
-    the volume's shape and depth range, and any no-signal note."""
-    mask = rec["mask"]
-    meta = rec.get("metadata", {})
-    out = {"method": rec["method"], "capture": meta.get("capture"),
-           "runtime_s": None if not np.isfinite(rec["runtime_s"]) else rec["runtime_s"],
+def summarise_reconstruction(rec) -> dict:
+    """What ``nlosnet info`` prints of a :class:`~nlosnet.result.Reconstruction`: method,
+    capture, run time, map shape, mask size, depths and albedo on the mask, the volume's
+    shape and depth range, and any no-signal note."""
+    mask = rec.mask
+    meta = rec.metadata
+    out = {"method": rec.method, "capture": meta.get("capture"),
+           "runtime_s": None if not np.isfinite(rec.runtime_s) else rec.runtime_s,
            "shape": list(mask.shape), "pixels": int(mask.size),
            "mask_pixels": int(mask.sum()),
-           "albedo_max": float(rec["albedo"].max()) if rec["albedo"].size else None,
+           "albedo_max": float(rec.albedo.max()) if rec.albedo.size else None,
            "no_signal": meta.get("no_signal"), "default_method": meta.get("method_chosen")}
     if mask.any():
-        d = rec["depth"][mask]
+        d = rec.depth[mask]
         out["depth_m_on_mask"] = [float(d.min()), float(np.median(d)), float(d.max())]
-    if "volume" in rec:
-        out["volume_shape"] = list(rec["volume"].shape)
-        if "volume_z" in rec and rec["volume_z"].size:
-            out["volume_z_range_m"] = [float(rec["volume_z"][0]), float(rec["volume_z"][-1])]
+    if rec.volume is not None:
+        out["volume_shape"] = list(rec.volume.shape)
+        if rec.z is not None and rec.z.size:
+            out["volume_z_range_m"] = [float(rec.z[0]), float(rec.z[-1])]
     return out

@@ -4,11 +4,11 @@ Families (``MODELS``): ``unet`` (:class:`TransientUNet`, time as channels), ``ph
 (:class:`LCTNet`: learned features -> LCT -> 2-D U-Net) and ``unrolled``
 (:class:`UnrolledLCT`). Every model maps ``(B, T, H, W)`` counts to ``(B, 3, H, W)``:
 depth (m), albedo in [0, 1] and a foreground logit, and carries the
-:class:`ModelGeometry` it was trained for. The model classes import torch on first use;
-:class:`ModelGeometry` needs numpy only (the torch-free inference path uses it).
+:class:`CaptureGeometry` it was trained for. The model classes import torch on first use;
+:class:`CaptureGeometry` needs numpy only (the torch-free inference path uses it).
 """
 
-from nlosnet.models.geometry import ModelGeometry
+from nlosnet.geometry import CaptureGeometry
 
 _LAZY = {"LCTNet": "physics", "UnrolledLCT": "physics", "TransientUNet": "unet",
          "UNet2D": "unet"}
@@ -28,28 +28,78 @@ def __getattr__(name):  # PEP 562: the torch modules load on first use, so that
     raise AttributeError(f"module 'nlosnet.models' has no attribute {name!r}")
 
 
-def build_model(family: str, geometry: ModelGeometry | None = None, **kwargs):
+def build_model(family: str, geometry: CaptureGeometry | None = None, **kwargs):
     """A model of one family for a geometry (default: the default capture configuration)."""
     models = __getattr__("MODELS")
     if family not in models:
         raise ValueError(f"model: expected one of {sorted(models)}, got {family!r}")
-    return models[family](geometry or ModelGeometry(), **kwargs)
+    return models[family](geometry or CaptureGeometry(), **kwargs)
 
 
 def load_checkpoint(path):
     """A model from a training checkpoint or a shipped ``.pt`` (``config``, ``geometry`` and
     ``model`` entries; read with ``weights_only=True``), in eval mode."""
-    import json
-
     import torch
 
-    ck = torch.load(path, weights_only=True, map_location="cpu")
+    return model_from_checkpoint(torch.load(path, weights_only=True, map_location="cpu"))
+
+
+def model_from_checkpoint(ck: dict):
+    """A model from a checkpoint's entries already read (:func:`load_checkpoint`)."""
+    import json
+
     cfg = json.loads(ck["config"])
-    geom = ModelGeometry.from_dict(json.loads(ck["geometry"]))
+    geom = CaptureGeometry.from_dict(json.loads(ck["geometry"]))
     model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
     model.load_state_dict(ck["model"])
     return model.eval()
 
 
-__all__ = ["MODELS", "LCTNet", "ModelGeometry", "TransientUNet", "UNet2D", "UnrolledLCT",
-           "build_model", "load_checkpoint"]
+class CheckpointModel:
+    """A checkpoint in torch with the interface of :class:`nlosnet.infer.OnnxModel`
+    (``geometry``, ``method``, ``info``, ``run``), so that :func:`nlosnet.infer.
+    infer_capture` runs either.
+
+    Parameters
+    ----------
+    path : path-like
+        A training checkpoint or a shipped ``.pt``.
+    threads : int, optional
+        torch intra-op threads.
+    """
+
+    def __init__(self, path, threads: int | None = None):
+        from pathlib import Path
+
+        import torch
+
+        self.path = Path(path)
+        self.model = load_checkpoint(self.path)
+        self.geometry = self.model.geometry
+        if threads:
+            torch.set_num_threads(int(threads))
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def method(self) -> str:
+        return f"torch:{self.name}"
+
+    @property
+    def info(self) -> dict:
+        return {"model": self.name, "family": self.model.family}
+
+    def run(self, batch):
+        """``(B, T, H, W)`` counts -> ``{'depth', 'albedo', 'mask_logit'}`` numpy arrays."""
+        import numpy as np
+        import torch
+
+        with torch.no_grad():
+            p = self.model(torch.as_tensor(np.asarray(batch, np.float32))).numpy()
+        return {"depth": p[:, 0], "albedo": p[:, 1], "mask_logit": p[:, 2]}
+
+
+__all__ = ["MODELS", "LCTNet", "CaptureGeometry", "CheckpointModel", "TransientUNet",
+           "UNet2D", "UnrolledLCT", "build_model", "load_checkpoint", "model_from_checkpoint"]

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from nlosnet.models.geometry import ModelGeometry
+from nlosnet.geometry import CaptureGeometry
 from nlosnet.models.normalise import (
     bin_mean,
     bin_sum,
@@ -48,11 +48,10 @@ from nlosnet.models.unet import (
 )
 
 
-def _binned_lct(g: ModelGeometry, binning: int, planes: int, **kwargs):
+def _binned_lct(g: CaptureGeometry, binning: int, planes: int, **kwargs):
     """An LCT layer on the geometry's scan with ``binning`` bins merged, ``planes`` depths."""
-    from baselines.geometry import Scan
+    from baselines.geometry import Scan, plane_centres
     from baselines.lct import LCT
-    from baselines.methods import plane_centres
 
     if g.n_bins % binning:
         raise ValueError(f"time_binning: {binning} does not divide n_bins = {g.n_bins}")
@@ -116,7 +115,7 @@ class LCTNet(nn.Module):
 
     family = "physics"
 
-    def __init__(self, geometry: ModelGeometry, features: int = 1, planes: int = 32,
+    def __init__(self, geometry: CaptureGeometry, features: int = 1, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
                  counts_binning: int = 1, residual: bool = False, views: int = 1):
@@ -218,7 +217,7 @@ class UnrolledLCT(nn.Module):
 
     family = "unrolled"
 
-    def __init__(self, geometry: ModelGeometry, iterations: int = 3, planes: int = 32,
+    def __init__(self, geometry: CaptureGeometry, iterations: int = 3, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, views: int = 1):
         super().__init__()

@@ -11,7 +11,7 @@ import math
 import torch
 from torch import nn
 
-from nlosnet.models.geometry import ModelGeometry
+from nlosnet.geometry import CaptureGeometry
 from nlosnet.models.normalise import early_bins, normalise_counts, subtract_background
 
 NORMS = ("group", "batch")
@@ -113,7 +113,7 @@ class MapsHead(nn.Module):
         self.keep_logits = False  # training with a loss on the depth distribution sets it
         self.logits: torch.Tensor | None = None
         if self.depth_bins:  # the slab centres are the LCT models' depth planes
-            from baselines.methods import plane_centres
+            from baselines.geometry import plane_centres
 
             k = self.depth_bins
             zc = plane_centres((self.z_min, self.z_max), k)
@@ -308,7 +308,7 @@ class TransientUNet(nn.Module):
 
     family = "unet"
 
-    def __init__(self, geometry: ModelGeometry, base: int = 16, levels: int = 3,
+    def __init__(self, geometry: CaptureGeometry, base: int = 16, levels: int = 3,
                  encoder: str = "linear", width: int = 8, falloff: bool = False,
                  depth_bins: int = 0, evidence: bool = False, gain: float = 5.0,
                  views: int = 1):
@@ -335,7 +335,7 @@ class TransientUNet(nn.Module):
             self.ev_log = evidence_gain(depth_bins, gain)
 
     @staticmethod
-    def _slab_bins(g: ModelGeometry, k: int) -> torch.Tensor:
+    def _slab_bins(g: CaptureGeometry, k: int) -> torch.Tensor:
         """``(K, T)``: the mean over the bins whose round trip ``2 z`` falls in each slab."""
         from baselines.lct import overlap_matrix
 
