@@ -7,6 +7,7 @@ nav:
   - Home: index.md
   - Quick start: quickstart.md
   - Concepts: concepts.md
+  - Architecture: architecture.md
   - How-to:
       - Simulate, train, scale out: howto/simulate.md
       - Bring your own capture: howto/formats.md
@@ -15,6 +16,7 @@ nav:
   - Command-line and Python reference: usage.md
   - Gallery: gallery.md
   - Model card: model_card.md
+  - Model history: model_history.md
   - API reference:
       - baselines: api/baselines.md
       - nlosnet: api/nlosnet.md

@@ -80,7 +80,6 @@ class ThreeBounceOperator(LinearOperator, nn.Module):
     --------
     >>> import torch
     >>> from baselines.geometry import Scan, VoxelGrid
-from baselines.linear import LinearOperator
     >>> scan = Scan.confocal_wall(1.0, 8, n_bins=64, delta_t=0.02)
     >>> vox = VoxelGrid.regular((-.5, .5), (-.5, .5), (.3, .7), (4, 8, 8))
     >>> A = ThreeBounceOperator(scan, vox)

@@ -52,6 +52,16 @@ class Reconstructor(nn.Module):
         (1: voxels under the scan points).
     **options
         The method's options (its registry entry; every one has a default there).
+
+    Examples
+    --------
+    >>> import torch
+    >>> from baselines.geometry import Scan
+    >>> scan = Scan.confocal_wall(1.0, 8, n_bins=128, delta_t=0.02)
+    >>> rec = Reconstructor("lct", scan, (0.3, 1.0), snr=5.0)
+    >>> rec(torch.rand(2, 128, 8, 8)).shape[0], rec.z.shape == (rec(torch.rand(1, 128, 8, 8))
+    ...                                                          .shape[1],)
+    (2, True)
     """
 
     def __init__(self, method: str, scan: Scan, z_range=None, *, depth_planes: int | None = None,

@@ -17,6 +17,17 @@ Adding a method is one module that defines its builder plus one :class:`Method` 
 The builder receives every option of its entry, defaults filled in, and a ``scan`` of the
 kind it takes directly: a virtual confocal scan when the entry says it sees the capture's
 kind through normal moveout.
+
+Examples
+--------
+>>> from baselines import registry
+>>> registry.names(iterative=False)
+('bp', 'fbp', 'pf', 'rsd', 'lct', 'fk')
+>>> lct = registry.get("lct")
+>>> lct.defaults["snr"], lct.uses_moveout("single_laser"), lct.map_power
+(10.0, True, 1)
+>>> lct.resolve({"snr": 3})
+{'snr': 3.0, 'lct_method': 'wiener', 'oversample': None}
 """
 
 from __future__ import annotations

@@ -67,6 +67,8 @@ def collect() -> dict:
         if classical and zoo.DEFAULT in rows:
             best = min(classical, key=lambda m: classical[m]["rmse_mm"])
             nums[f"best_classical.{level}"] = best
+            for k, v in classical[best].items():
+                nums[f"best_classical.{k}.{level}"] = v
             nums[f"ratio.{level}"] = round(rows[zoo.DEFAULT]["rmse_mm"]
                                            / classical[best]["rmse_mm"], 3)
     return dict(sorted(nums.items()))

@@ -40,6 +40,16 @@ class CaptureGeometry:
         Depth range of the hidden volume (and of a model's outputs), m.
     laser_spot : (float, float)
         Wall position (x, y) of a single-laser capture's laser.
+
+    Examples
+    --------
+    >>> g = CaptureGeometry(n_points=16, n_bins=128, delta_t=0.02)
+    >>> cap = g.template()
+    >>> cap.transient.shape, cap.kind
+    ((128, 16, 16), 'confocal')
+    >>> g.check(cap)  # the same geometry: no error
+    >>> CaptureGeometry.from_dict(g.to_dict()) == g
+    True
     """
 
     wall_size: float = 1.0

@@ -41,6 +41,16 @@ class Reconstruction:
         ``(H, W, 3)`` wall positions of the maps' pixels.
     path : pathlib.Path, optional
         The file it was read from or written to.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> r = Reconstruction("lct", np.full((2, 2), 0.5, np.float32), np.ones((2, 2), np.float32),
+    ...                    np.array([[True, False], [False, False]]), runtime_s=0.01)
+    >>> r.shape, r.finite()
+    ((2, 2), True)
+    >>> int(r.repeated(2, (4, 4)).mask.sum())  # a 2 x 2 block per value
+    4
     """
 
     method: str

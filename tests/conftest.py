@@ -14,6 +14,23 @@ REAL_DATA = REPO.parent / "shared" / "data" / "real"
 sys.path.insert(0, str(TESTS))
 
 
+def method_kind_cases(methods, kinds):
+    """``(method, kind)`` parameters for every pair, the expensive ones marked ``slow``: an
+    iterative solver on a non-confocal capture through the general three-bounce operator
+    (each solve builds and iterates the operator on every voxel-pair entry). The fast lane
+    keeps every method and every kind, and each solver on that operator in
+    ``tests/test_iterative.py`` and ``tests/test_operators.py`` at tiny sizes."""
+    from baselines import registry
+
+    out = []
+    for m in methods:
+        for k in kinds:
+            e = registry.get(m)
+            slow = e.iterative and k != "confocal" and not e.uses_moveout(k)
+            out.append(pytest.param(m, k, marks=pytest.mark.slow) if slow else (m, k))
+    return out
+
+
 def small_capture(kind: str = "confocal", n: int = 6, n_bins: int = 48, seed: int = 0,
                   dtype=np.float32):
     """A capture rendered by the forward model from two point scatterers (wall frame)."""

@@ -26,6 +26,8 @@ from baselines.methods import METHODS, Reconstructor, reconstruct
 from baselines.nmo import moveout, to_confocal
 from baselines.phasor import RSD
 
+from conftest import method_kind_cases
+
 N, T, DT = 16, 160, 0.015  # 1 m wall, 16 x 16 scan, 2.4 m of path in 1.5 cm bins
 Z_RANGE = (0.3, 1.0)
 
@@ -78,8 +80,7 @@ def reconstructor(method, kind):
 
 
 # --------------------------------------------------------------------------- positions
-@pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize(("method", "kind"), method_kind_cases(METHODS, KINDS))
 def test_point_scatterer_comes_back_within_one_voxel(method, kind):
     scan = make_scan(kind)
     p = (0.1, -0.15, 0.6)
@@ -92,8 +93,7 @@ def test_point_scatterer_comes_back_within_one_voxel(method, kind):
     assert abs(z - p[2]) <= dz, (z, p[2], dz)
 
 
-@pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize(("method", "kind"), method_kind_cases(METHODS, KINDS))
 def test_small_plane_comes_back_within_one_voxel(method, kind):
     scan = make_scan(kind)
     centre, side, depth = (-0.175, 0.125), 0.15, 0.75
@@ -361,8 +361,8 @@ def test_gradients_flow_through_every_method_in_float32():
 
 
 # --------------------------------------------------------------------------- skipping
-@pytest.mark.parametrize("kind", ["confocal", "single_laser"])
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize(("method", "kind"),
+                         method_kind_cases(METHODS, ["confocal", "single_laser"]))
 def test_bins_outside_the_path_window_are_never_read(method, kind):
     """Poison every bin the depth range cannot produce (plus the wavelet's support for pf):
     the output is unchanged, so the crop happens before any FFT or back-projection."""

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from baselines import registry
 from nlosnet.io import read_capture, write_capture
 
 from conftest import REPO, small_capture
@@ -103,7 +104,7 @@ def test_info_and_convert_every_format(files, tmp_path, fmt):
 
 @pytest.mark.parametrize("case", ["missing", "not_hdf5", "truncated", "nan", "negative",
                                   "zero_dt", "grid_mismatch", "missing_field", "directory"])
-def test_errors_are_one_clear_line(tmp_path, case):
+def test_errors_are_one_clear_line(tmp_path, case, capsys):
     p = tmp_path / "bad.h5"
     cap = small_capture("confocal")
     field = None
@@ -128,18 +129,22 @@ def test_errors_are_one_clear_line(tmp_path, case):
         field = "delta_t"
     elif case == "directory":
         p = tmp_path
+    from nlosnet.cli import main
+
     for args in (("info", p), ("convert", p, tmp_path / "out.h5")):
-        proc = run(*args)
-        assert proc.returncode == 2, proc
-        lines = proc.stderr.strip().splitlines()
-        assert len(lines) == 1, proc.stderr
-        assert "Traceback" not in proc.stderr
+        capsys.readouterr()
+        assert main([str(a) for a in args]) == 2
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1, err
+        assert "Traceback" not in err
         assert str(p) in lines[0] and "error" in lines[0]
         if field:
             assert f"'{field}'" in lines[0]
     assert not (tmp_path / "out.h5").exists()
-    dbg = run("--debug", "info", p)
-    assert dbg.returncode != 0 and "Traceback" in dbg.stderr
+    if case == "truncated":  # a process of its own: --debug shows the traceback
+        dbg = run("--debug", "info", p)
+        assert dbg.returncode != 0 and "Traceback" in dbg.stderr
 
 
 def test_demo_renders_and_summarises(tmp_path):
@@ -176,11 +181,14 @@ def _check_recon(path, png, method, shape):
 @pytest.mark.parametrize("fmt,method", [("nlosnet", "lct"), ("ytal", "fk"),
                                         ("zaragoza", "rsd"),
                                         ("stanford_scene", "fbp"), ("stanford_scene", "pf")])
-def test_reconstruct_every_format(files, tmp_path, fmt, method):
+def test_reconstruct_every_format(files, tmp_path, fmt, method, capsys):
+    from nlosnet.cli import main
+
     out, png = tmp_path / "recon.h5", tmp_path / "recon.png"
-    proc = run("reconstruct", files[fmt], "--method", method, "--out", out, "--png",
-               check=True)
-    assert f"{method} in" in proc.stdout and str(out) in proc.stdout
+    assert main(["reconstruct", str(files[fmt]), "--method", method, "--out", str(out),
+                 "--png"]) == 0
+    stdout = capsys.readouterr().out
+    assert f"{method} in" in stdout and str(out) in stdout
     cap = read_capture(files[fmt])
     rec = _check_recon(out, png, method, cap.sensor_grid_xyz.shape[:2])
     assert rec.metadata["capture_format"] == fmt.split("_")[0]
@@ -190,7 +198,7 @@ def test_reconstruct_every_format(files, tmp_path, fmt, method):
         assert abs(rec.depth[iy, ix] - 0.5) < 0.02
 
 
-@pytest.mark.parametrize("method", ["bp", "fbp", "pf", "rsd", "lct", "fk"])
+@pytest.mark.parametrize("method", registry.names(iterative=False))
 def test_reconstruct_every_method_finds_the_scatterer(tmp_path, method):
     """small_capture's brightest scatterer (voxel (1, 2, 3): x = 0.16, y = 0.075, z = 0.45)
     is the reconstruction's brightest pixel, at the right depth (within 2.5 cm)."""

@@ -307,6 +307,7 @@ def small_cfg(tmp_path_factory):
 
 
 @sim
+@pytest.mark.slow  # kills a renderer mid-dataset: CI only
 def test_resume_after_kill_gives_the_same_dataset(small_cfg, tmp_path):
     n = 8
     ref = tmp_path / "ref.h5"

@@ -18,7 +18,13 @@ def _env():
     return {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg"}
 
 
-@pytest.mark.parametrize("example", EXAMPLES, ids=[p.stem for p in EXAMPLES])
+#: the fast lane runs this one example; CI runs them all
+QUICK_EXAMPLE = "point_scatterer_tour"
+
+
+@pytest.mark.parametrize("example", [
+    p if p.stem == QUICK_EXAMPLE else pytest.param(p, marks=pytest.mark.slow)
+    for p in EXAMPLES], ids=[p.stem for p in EXAMPLES])
 def test_example_runs_and_writes_its_figure(example, tmp_path):
     proc = subprocess.run([sys.executable, str(example), "--small", "--out", str(tmp_path)],
                           cwd=REPO, capture_output=True, text=True, timeout=600, env=_env())

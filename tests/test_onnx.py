@@ -126,7 +126,9 @@ def test_export_matches_torch_in_onnxruntime(exported, family):
             assert _rel_diff(ref[:, i], got[i]) <= PARITY, (what, name)
 
 
-@pytest.mark.parametrize("family,views", [("physics", 2), ("physics", 8), ("unet", 4)])
+@pytest.mark.parametrize("family,views", [
+    ("physics", 2), pytest.param("physics", 8, marks=pytest.mark.slow),
+    pytest.param("unet", 4, marks=pytest.mark.slow)])
 def test_a_model_averaging_views_exports_with_parity(tmp_path, family, views):
     """``views``: the turned copies, their batch and the turning back are in the graph."""
     model = _checkpoint(tmp_path / "v.pt", family, options={**TINY[family], "views": views})
@@ -144,7 +146,7 @@ def test_a_model_averaging_views_exports_with_parity(tmp_path, family, views):
         assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
 
 
-@pytest.mark.parametrize("residual", [False, True])
+@pytest.mark.parametrize("residual", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path, residual):
     """``counts_binning``: the sums are taken inside the graph, which matches torch (also
     with the U-Net's residual blocks, whose BatchNorms onnxruntime folds into the

@@ -36,11 +36,11 @@ def _three_bounce(kind, cosines=False):
 
 
 def _lct():
-    return LCT(Scan.confocal_wall(0.8, 4, 60, 0.02), (0.2, 0.5), oversample=1.5)
+    return LCT(Scan.confocal_wall(0.8, 3, 40, 0.03), (0.2, 0.5), oversample=1.5)
 
 
 def _light_cone():
-    return LightConeOperator(Scan.confocal_wall(0.8, 4, 60, 0.02), (0.2, 0.5))
+    return LightConeOperator(Scan.confocal_wall(0.8, 3, 40, 0.03), (0.2, 0.5))
 
 
 def _voxel():

@@ -65,6 +65,7 @@ def _reads_upright_left_to_right(img: np.ndarray) -> tuple[bool, bool]:
     return bool(below), bool(head_right and tip_right)
 
 
+@pytest.mark.slow
 def test_exit_sign_reads_upright_left_to_right(tmp_path):
     img = _exit_sign_image()
     assert _reads_upright_left_to_right(img) == (True, True)

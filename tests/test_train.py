@@ -408,12 +408,48 @@ def test_a_model_refuses_a_capture_of_another_geometry():
                         laser_grid_xyz=np.zeros((1, 1, 3))))
 
 
+def _two_rank_reference(cfg: dict) -> tuple[dict, dict]:
+    """What two DDP ranks must end with, computed in one process: the same seed and model,
+    and at every step the mean of the gradients of rank 0's and rank 1's batches (DDP's
+    all-reduce), then one Adam step; the cosine schedule steps once per epoch."""
+    from train.data import DatasetArrays, batches
+    from train.loop import _build_cache, _build_run, _network, _slab_head, geometry_of, losses
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        torch.manual_seed(int(cfg["seed"]))
+        tr = DatasetArrays(cfg["data"]["train"], noisy=cfg["data"]["photons"] is None)
+        run = _build_run(cfg, geometry_of(tr))
+        head = _slab_head(run.model, cfg)
+        cache = _build_cache(run.model, tr, cfg, False, 0, 1)
+        net = _network(run, cache, 1)
+        start = {k: v.detach().clone() for k, v in run.model.named_parameters()}
+        extra = (lambda: (head.logits, head.z)) if head is not None else (lambda: ())
+        for ep in range(1, run.epochs + 1):
+            shares = [batches(tr, cfg, ep, train=True, rank=r, world=2, cache=cache)
+                      for r in (0, 1)]
+            for pair in zip(*shares, strict=True):
+                run.opt.zero_grad(set_to_none=True)
+                for tau, d, a, m in pair:
+                    (losses(net(tau), d, a, m, cfg["loss"], *extra()) / 2).backward()
+                run.opt.step()
+            run.sched.step()
+    finally:
+        torch.set_num_threads(threads)
+    return start, {k: v.detach() for k, v in run.model.named_parameters()}
+
+
+@pytest.mark.slow  # two torchrun processes each: CI only
 @pytest.mark.parametrize("family", ["unet", "physics"])
 def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path, family):
-    """torchrun --nproc_per_node 2 (gloo): the two ranks train on alternate batches, rank 0
-    writes the checkpoints, and the sidecar records the world size. ``physics`` is the
-    shipped family's path: a cached front end, and an LCT whose sparse resampling buffers
-    gloo cannot broadcast (DDP must leave them out; it crashed on them before)."""
+    """torchrun --nproc_per_node 2 (gloo): the two ranks train on alternate batches, and
+    their weights are those of one process that averages the gradients of the same two
+    batches at every step; rank 0 writes the checkpoints and the sidecar records the world
+    size. ``physics`` is the shipped family's path: a cached front end, and an LCT whose
+    sparse resampling buffers gloo cannot broadcast (DDP must leave them out)."""
+    from train.config import load
+
     torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
     if not os.path.exists(torchrun):
         pytest.skip("torchrun not installed")
@@ -421,19 +457,31 @@ def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path, fami
     out = tmp_path / "ddp"
     opts = TINY["unet"] if family == "unet" else FIXED
     port = {"unet": "29517", "physics": "29518"}[family]
+    over = [f"data.train={tr}", f"data.val={va}", f"model.family={family}",
+            f"model.options={json.dumps(opts)}", "optim.batch_size=4",
+            f"data.cache={int(family == 'physics')}", "optim.epochs=2", "threads=1",
+            "optim.time_budget_min=60", "optim.fit_budget=true"]  # both ranks on one clock
     cmd = [torchrun, "--nproc_per_node", "2", "--master_port", port, "-m", "nlosnet.cli",
-           "-q", "train", f"data.train={tr}", f"data.val={va}", f"model.family={family}",
-           f"model.options={json.dumps(opts)}", "optim.batch_size=4",
-           f"data.cache={int(family == 'physics')}",
-           "optim.epochs=2", "threads=1", "optim.time_budget_min=60", "optim.fit_budget=true",
-           "--out", str(out), "--no-progress"]  # fit_budget: both ranks on one clock
+           "-q", "train", *over, "--out", str(out), "--no-progress"]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600,
                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert proc.returncode == 0, proc.stderr[-2000:]
     side = json.loads((out / "last.json").read_text())
     assert side["world_size"] == 2 and side["epoch"] == 2
     ck = torch.load(out / "last.pt", weights_only=True)
-    assert all(torch.isfinite(v).all() for v in ck["model"].values())
+    assert ck["scheduler"]["T_max"] == 2  # the budget kept both epochs
+    start, want = _two_rank_reference(load(None, over))
+    assert want and set(want) <= set(ck["model"])
+    worst = 0.0
+    for name, w in want.items():
+        got = ck["model"][name]
+        assert torch.isfinite(got).all()
+        err = float((got - w).abs().max()) / (1 + float(w.abs().max()))
+        worst = max(worst, err)
+        assert err <= 1e-6, (name, err)  # bitwise equal here; float32 rounding allowed
+    # not trivially: training moved the weights far more than the two runs differ
+    moved = max(float((want[n] - start[n]).abs().max()) for n in want)
+    assert moved > 100 * max(worst, 1e-7)
 
 
 def test_the_shipped_models_load_and_describe_themselves():
@@ -816,6 +864,7 @@ dist.destroy_process_group()
 """
 
 
+@pytest.mark.slow
 def test_under_ddp_each_process_builds_a_share_of_the_cache_and_all_get_all_of_it(data,
                                                                                    tmp_path):
     """torchrun --nproc_per_node 2: the ranks build alternate chunks and exchange them; both

@@ -15,9 +15,9 @@ Keys::
             schedule to the epochs that fit the rest of the budget at that epoch's pace, so
             the learning rate reaches zero inside the budget on a slow machine as on a fast
             one; the number is recorded and a resumed run keeps it), channels_last (the
-            2-D convolutions' weights and the inputs in NHWC layout, which oneDNN runs about
-            8% faster on the shipped physics model on 2 cores; the same arithmetic up to
-            float32 rounding)
+            2-D convolutions' weights and the inputs in NHWC layout, which oneDNN runs
+            faster on a CPU, as measured in docs/model_history.md; the same arithmetic up
+            to float32 rounding)
     loss:   depth, albedo, mask (weights: masked depth, masked L1 albedo, BCE mask);
             depth_norm (l1 | rmse | mse | huber: the masked depth penalty; rmse is the metric
             the bars are stated in, mse its square (hard batches weigh more), l1 favours the

@@ -27,6 +27,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -350,112 +351,190 @@ def claim_run_folder(out, cfg: dict, *, resume: bool, overwrite: bool,
     return "new"
 
 
+@dataclass
+class _Run:
+    """What one training run carries from epoch to epoch."""
+
+    model: torch.nn.Module
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    epochs: int
+    state: dict = field(default_factory=lambda: {"epoch": 0, "best": math.inf,
+                                                 "bad_epochs": 0, "elapsed": 0.0})
+    rows: list = field(default_factory=list)
+
+
+def _build_run(cfg: dict, geom) -> _Run:
+    """Step 1: the model (NHWC weights if asked, before Adam makes its state), Adam and the
+    cosine schedule over ``optim.epochs``."""
+    from nlosnet.models import build_model
+
+    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
+    if cfg["optim"].get("channels_last"):  # 4-D weights only (Conv3d's stay as they are)
+        model.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=float(cfg["optim"]["lr"]),
+                           weight_decay=float(cfg["optim"]["weight_decay"]))
+    epochs = int(cfg["optim"]["epochs"])
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
+    return _Run(model, opt, sched, epochs)
+
+
+def _resume(run: _Run, out: Path, cfg: dict) -> None:
+    """Step 2: continue from ``out/last.pt`` (weights, optimiser, schedule, counters, rows;
+    the horizon ``fit_budget`` chose after epoch 1)."""
+    if not (out / "last.pt").exists():
+        log.info("%s: nothing to resume; starting afresh", out)
+        return
+    ck = torch.load(out / "last.pt", weights_only=True, map_location="cpu")
+    run.model.load_state_dict(ck["model"])
+    run.opt.load_state_dict(ck["optimizer"])
+    run.sched.load_state_dict(ck["scheduler"])
+    run.state = {k: ck["state"][k] for k in run.state}
+    if cfg["optim"].get("fit_budget"):
+        run.epochs = int(run.sched.T_max)
+    run.rows = json.loads(ck["metrics"])
+    log.info("%s: resuming after epoch %d", out, run.state["epoch"])
+
+
+def _network(run: _Run, cache, world: int):
+    """Step 3: what the batches go through: the model, or its learned part when the
+    front end is cached; wrapped in DDP across processes."""
+    net = run.model if cache is None else _Prepared(run.model)
+    if world > 1:
+        ddp = torch.nn.parallel.DistributedDataParallel
+        ddp._set_params_and_buffers_to_ignore_for_model(net, derived_buffers(net))
+        net = ddp(net)
+    return net
+
+
+def _train_epoch(run: _Run, net, head, tr_data, cfg: dict, ep: int, cache, *, rank: int,
+                 world: int, progress: bool) -> float:
+    """One pass over this process's share of the training batches; the mean loss."""
+    from tqdm import tqdm
+
+    n_batches = len(tr_data) // int(cfg["optim"]["batch_size"])
+    bar = tqdm(total=math.ceil(n_batches / world), desc=f"epoch {ep}/{run.epochs}",
+               file=sys.stderr, disable=not progress or rank != 0, dynamic_ncols=True)
+    nhwc = bool(cfg["optim"].get("channels_last"))
+    total, count = 0.0, 0
+    for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world,
+                                cache=cache):
+        if nhwc:  # batches are (B, C, H, W)
+            tau = tau.contiguous(memory_format=torch.channels_last)
+        pred = net(tau)
+        loss = losses(pred, d, a, m, cfg["loss"],
+                      *((head.logits, head.z) if head is not None else ()))
+        run.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        run.opt.step()
+        total += loss.item() * tau.shape[0]
+        count += tau.shape[0]
+        bar.update(1)
+        bar.set_postfix_str(f"loss {total / count:.4f}")
+    bar.close()
+    return total / max(count, 1)
+
+
+def _write_epoch(run: _Run, out: Path, cfg: dict, geom, record: dict, improved: bool) -> None:
+    """Rank 0's files after an epoch, each atomic: ``last.pt`` / ``last.json``, ``best.pt``
+    / ``best.json`` when it improved, ``metrics.csv``."""
+    row = run.rows[-1]
+    ck = {"model": run.model.state_dict(), "optimizer": run.opt.state_dict(),
+          "scheduler": run.sched.state_dict(), "state": dict(run.state),
+          "metrics": json.dumps(run.rows), "config": json.dumps(cfg),
+          "geometry": json.dumps(geom.to_dict())}
+    summary = json.dumps({**record, "epoch": row["epoch"], "metrics": row}, indent=1).encode()
+    if improved:
+        save_torch(out / "best.pt", ck)
+        _atomic_bytes(out / "best.json", summary)
+    save_torch(out / "last.pt", ck)
+    _atomic_bytes(out / "last.json", summary)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS)
+    w.writeheader()
+    for r in run.rows:
+        w.writerow({k: r[k] for k in METRIC_FIELDS})
+    _atomic_bytes(out / "metrics.csv", buf.getvalue().encode())
+
+
+def _should_stop(run: _Run, cfg: dict, ep: int) -> bool:
+    """Early stopping (``optim.patience``) or the time budget."""
+    budget = cfg["optim"]["time_budget_min"]
+    if run.state["bad_epochs"] >= int(cfg["optim"]["patience"]):
+        log.info("early stop after epoch %d (no improvement for %d epochs)", ep,
+                 run.state["bad_epochs"])
+        return True
+    if budget is not None and run.state["elapsed"] >= 60 * float(budget):
+        log.info("time budget of %s min reached after epoch %d", budget, ep)
+        return True
+    return False
+
+
 def train(cfg: dict, out, *, resume: bool = False, progress: bool = True,
           overwrite: bool = False) -> dict:
     """Train one model; returns the best validation metrics.
 
     ``out`` is claimed first (:func:`claim_run_folder`: ``resume`` continues a run of the
     same config, ``overwrite`` discards another one); it is made once the data are read.
+    Then: build the model and optimiser, resume, cache the front end, and run epochs
+    (train, validate, fit the horizon to the budget after the first, checkpoint) until the
+    schedule ends, patience runs out or the budget is spent.
     """
     import yaml
-    from tqdm import tqdm
-
-    from nlosnet.models import build_model
 
     rank, world = _dist()
     out = Path(out)
     mode = claim_run_folder(out, cfg, resume=resume, overwrite=overwrite, remove=rank == 0)
-    resume = mode == "resume"
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg["threads"]))
     seed = int(cfg["seed"])
     torch.manual_seed(seed)
-    resampled = cfg["data"]["photons"] is not None
-    tr_data = DatasetArrays(cfg["data"]["train"], noisy=not resampled)
+    tr_data = DatasetArrays(cfg["data"]["train"], noisy=cfg["data"]["photons"] is None)
     va_data = DatasetArrays(cfg["data"]["val"])
     if rank == 0:  # only now that the data are there: a failed start leaves no empty folder
         out.mkdir(parents=True, exist_ok=True)
     geom = geometry_of(tr_data)
-    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
-    nhwc = bool(cfg["optim"].get("channels_last"))
-    if nhwc:  # 4-D weights only (Conv3d's stay as they are); before Adam makes its state
-        model.to(memory_format=torch.channels_last)
-    opt = torch.optim.Adam(model.parameters(), lr=float(cfg["optim"]["lr"]),
-                           weight_decay=float(cfg["optim"]["weight_decay"]))
-    epochs = int(cfg["optim"]["epochs"])
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
-    state = {"epoch": 0, "best": math.inf, "bad_epochs": 0, "elapsed": 0.0}
-    rows: list[dict] = []
-    if resume and (out / "last.pt").exists():
-        ck = torch.load(out / "last.pt", weights_only=True, map_location="cpu")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        state = {k: ck["state"][k] for k in state}
-        if cfg["optim"].get("fit_budget"):  # the horizon chosen after epoch 1
-            epochs = int(sched.T_max)
-        rows = json.loads(ck["metrics"])
-        log.info("%s: resuming after epoch %d", out, state["epoch"])
-    elif resume:
-        log.info("%s: nothing to resume; starting afresh", out)
-    head = _slab_head(model, cfg)
-    cache = _build_cache(model, tr_data, cfg, progress and rank == 0, rank, world)
+    run = _build_run(cfg, geom)
+    if mode == "resume":
+        _resume(run, out, cfg)
+    head = _slab_head(run.model, cfg)
+    cache = _build_cache(run.model, tr_data, cfg, progress and rank == 0, rank, world)
     if cache is not None:
-        state["elapsed"] += cache.seconds  # the budget covers the cache
+        run.state["elapsed"] += cache.seconds  # the budget covers the cache
         log.info("realisation cache: %d x %d scenes in %.1f s", cache.k, len(tr_data),
                  cache.seconds)
         tr_data.clean = None  # the cache replaces it: free the memory
-    net = model if cache is None else _Prepared(model)
-    if world > 1:
-        ddp = torch.nn.parallel.DistributedDataParallel
-        ddp._set_params_and_buffers_to_ignore_for_model(net, derived_buffers(net))
-        net = ddp(net)
+    net = _network(run, cache, world)
     if rank == 0:
         _atomic_bytes(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
-    n_batches = len(tr_data) // int(cfg["optim"]["batch_size"])
     budget = cfg["optim"]["time_budget_min"]
-    sidecar = {"git": git_hash(), "geometry": geom.to_dict(), "family": cfg["model"]["family"],
-               "options": cfg["model"].get("options", {}), "seed": seed,
-               "datasets": {k: {"path": cfg["data"][k], "n": len(d)} for k, d in
-                            (("train", tr_data), ("val", va_data))},
-               "world_size": world, "torch": torch.__version__}
-    while state["epoch"] < epochs:
+    record = {"git": git_hash(), "geometry": geom.to_dict(), "family": cfg["model"]["family"],
+              "options": cfg["model"].get("options", {}), "seed": seed,
+              "datasets": {k: {"path": cfg["data"][k], "n": len(d)} for k, d in
+                           (("train", tr_data), ("val", va_data))},
+              "world_size": world, "torch": torch.__version__}
+    state = run.state
+    while state["epoch"] < run.epochs:
         ep = state["epoch"] + 1
         t0 = time.perf_counter()
-        bar = tqdm(total=math.ceil(n_batches / world), desc=f"epoch {ep}/{epochs}",
-                   file=sys.stderr, disable=not progress or rank != 0, dynamic_ncols=True)
-        total, count = 0.0, 0
-        for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world,
-                                    cache=cache):
-            if nhwc:  # batches are (B, C, H, W)
-                tau = tau.contiguous(memory_format=torch.channels_last)
-            pred = net(tau)
-            loss = losses(pred, d, a, m, cfg["loss"],
-                          *((head.logits, head.z) if head is not None else ()))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += loss.item() * tau.shape[0]
-            count += tau.shape[0]
-            bar.update(1)
-            bar.set_postfix_str(f"loss {total / count:.4f}")
-        bar.close()
-        val_loss, metrics = evaluate(model, va_data, cfg)
+        train_loss = _train_epoch(run, net, head, tr_data, cfg, ep, cache, rank=rank,
+                                  world=world, progress=progress)
+        val_loss, metrics = evaluate(run.model, va_data, cfg)
         secs = time.perf_counter() - t0
         state["elapsed"] += secs
         if world > 1:  # every process decides on the slowest one's clock: stop together
             secs, state["elapsed"] = _slowest(secs, state["elapsed"])
         if ep == 1 and budget is not None and cfg["optim"].get("fit_budget"):
-            epochs = fit_horizon(epochs, 60 * float(budget), state["elapsed"], secs)
-            sched.T_max = epochs  # before the first step: an exact cosine; checkpointed
+            run.epochs = fit_horizon(run.epochs, 60 * float(budget), state["elapsed"], secs)
+            run.sched.T_max = run.epochs  # before the first step: an exact cosine
             if rank == 0:
                 log.info("fit_budget: %d epochs fit the %s-min budget (%.1f s spent, %.1f s "
-                         "per epoch)", epochs, budget, state["elapsed"], secs)
-        sched.step()
+                         "per epoch)", run.epochs, budget, state["elapsed"], secs)
+        run.sched.step()
         state["epoch"] = ep
-        row = {"epoch": ep, "train_loss": total / max(count, 1), "val_loss": val_loss,
-               **metrics, "lr": opt.param_groups[0]["lr"], "seconds": secs}
-        rows.append(row)
+        row = {"epoch": ep, "train_loss": train_loss, "val_loss": val_loss,
+               **metrics, "lr": run.opt.param_groups[0]["lr"], "seconds": secs}
+        run.rows.append(row)
         improved = val_loss < state["best"]
         if improved:
             state["best"], state["bad_epochs"] = val_loss, 0
@@ -463,34 +542,12 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True,
             state["bad_epochs"] += 1
         if rank == 0:
             log.info("epoch %d: train %.4f val %.4f depth RMSE %.1f mm IoU %.3f (%.1f s)", ep,
-                     row["train_loss"], val_loss, 1000 * metrics["val_depth_rmse_m"],
+                     train_loss, val_loss, 1000 * metrics["val_depth_rmse_m"],
                      metrics["val_mask_iou"], secs)
-            ck = {"model": model.state_dict(), "optimizer": opt.state_dict(),
-                  "scheduler": sched.state_dict(), "state": dict(state),
-                  "metrics": json.dumps(rows), "config": json.dumps(cfg),
-                  "geometry": json.dumps(geom.to_dict())}
-            if improved:
-                save_torch(out / "best.pt", ck)
-                _atomic_bytes(out / "best.json", json.dumps(
-                    {**sidecar, "epoch": ep, "metrics": row}, indent=1).encode())
-            save_torch(out / "last.pt", ck)
-            _atomic_bytes(out / "last.json", json.dumps(
-                {**sidecar, "epoch": ep, "metrics": row}, indent=1).encode())
-            buf = io.StringIO()
-            w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS)
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: r[k] for k in METRIC_FIELDS})
-            _atomic_bytes(out / "metrics.csv", buf.getvalue().encode())
-        if state["bad_epochs"] >= int(cfg["optim"]["patience"]):
-            log.info("early stop after epoch %d (no improvement for %d epochs)", ep,
-                     state["bad_epochs"])
+            _write_epoch(run, out, cfg, geom, record, improved)
+        if _should_stop(run, cfg, ep):
             break
-        if budget is not None and state["elapsed"] >= 60 * float(budget):
-            log.info("time budget of %s min reached after epoch %d", budget, ep)
-            break
-    best = min(rows, key=lambda r: r["val_loss"]) if rows else {}
-    return best
+    return min(run.rows, key=lambda r: r["val_loss"]) if run.rows else {}
 
 
 def load_model(path):

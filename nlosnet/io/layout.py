@@ -17,6 +17,7 @@ its transient bit-identical.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -189,10 +190,55 @@ def capture_from_ytal_layout(
     """
     metadata = dict(metadata or {})
     metadata.pop("layout", None)  # describes *this* load only, never an earlier one
-    notes: dict = {}
+    w = _checked_arrays(H, kind, sensor_grid_xyz, laser_grid_xyz, sensor_grid_normals,
+                        laser_grid_normals, source)
+    w.sensor_xyz, w.laser_xyz, w.volume_bounds = sensor_xyz, laser_xyz, volume_bounds
+    if legs_included:
+        _remove_legs(w, delta_t, source)
+    _to_image_order(w)
+    _to_wall_frame(w, source)
+    _orient_axes(w)
+    if w.notes:
+        metadata["layout"] = w.notes
+    return Capture(
+        transient=np.ascontiguousarray(w.transient), kind=kind,
+        sensor_grid_xyz=np.ascontiguousarray(w.sg), delta_t=delta_t, t_start=t_start,
+        laser_grid_xyz=np.ascontiguousarray(w.lg),
+        sensor_grid_normals=None if w.sn is None else np.ascontiguousarray(w.sn),
+        laser_grid_normals=None if w.ln is None else np.ascontiguousarray(w.ln),
+        sensor_xyz=w.sensor_xyz, laser_xyz=w.laser_xyz, volume_bounds=w.volume_bounds,
+        metadata=metadata, source=None if source is None else str(source),
+    )
+
+
+@dataclass
+class _Layout:
+    """A capture's arrays on their way from the file's layout to the package's: the
+    transient, sensor and laser grids with their normals, the devices and the hidden
+    volume, and what was done (``notes``, recorded as ``metadata['layout']``)."""
+
+    kind: str
+    transient: np.ndarray
+    sg: np.ndarray
+    sn: np.ndarray | None
+    lg: np.ndarray
+    ln: np.ndarray | None
+    sensor_xyz: np.ndarray | None = None
+    laser_xyz: np.ndarray | None = None
+    volume_bounds: np.ndarray | None = None
+    notes: dict = field(default_factory=dict)
+
+    @property
+    def exhaustive(self) -> bool:
+        return self.kind == "exhaustive"
+
+
+def _checked_arrays(H, kind, sensor_grid_xyz, laser_grid_xyz, sensor_grid_normals,
+                    laser_grid_normals, source) -> _Layout:
+    """Step 0: the arrays as float64, their shapes checked against ``H`` (a confocal
+    capture's laser grid is its sensor grid)."""
     sg = np.asarray(sensor_grid_xyz, dtype=np.float64)
-    exhaustive = kind == "exhaustive"
-    want = 5 if exhaustive else 3
+    want = 5 if kind == "exhaustive" else 3
     if H.ndim != want:
         raise CaptureError(f"a {kind} H must have {want} dimensions, got shape {H.shape}",
                            file=source, field="H")
@@ -209,7 +255,7 @@ def capture_from_ytal_layout(
         if lg.ndim != 3 or lg.shape[-1] != 3:
             raise CaptureError(f"expected (Lx, Ly, 3), got {lg.shape}", file=source,
                                field="laser_grid_xyz")
-        if exhaustive and tuple(lg.shape[:2]) != tuple(H.shape[1:3]):
+        if kind == "exhaustive" and tuple(lg.shape[:2]) != tuple(H.shape[1:3]):
             raise CaptureError(f"expected (Lx, Ly, 3) = {(*H.shape[1:3], 3)} to match H "
                                f"{H.shape}, got {lg.shape}", file=source,
                                field="laser_grid_xyz")
@@ -221,86 +267,85 @@ def capture_from_ytal_layout(
         if arr is not None and arr.shape != ref.shape:
             raise CaptureError(f"expected shape {ref.shape}, got {arr.shape}", file=source,
                                field=name)
+    return _Layout(kind, H, sg, sn, lg, ln)
 
-    # 1. device legs
-    transient = H
-    if legs_included:
-        if sensor_xyz is None or laser_xyz is None:
-            raise CaptureError("times include the device legs but the device positions "
-                               "(laser_xyz, sensor_xyz) are missing", file=source,
-                               field="laser_xyz")
-        lx = np.asarray(laser_xyz, np.float64).reshape(3)
-        sx = np.asarray(sensor_xyz, np.float64).reshape(3)
-        leg_s = np.linalg.norm(sg - sx, axis=-1)  # (Sx, Sy)
-        leg_l = np.linalg.norm(lg - lx, axis=-1)  # (Sx, Sy) confocal, (1, 1) or (Lx, Ly)
-        if exhaustive:
-            legs = leg_l[:, :, None, None] + leg_s[None, None]
-        else:
-            legs = leg_l + leg_s if kind == "confocal" else leg_l.reshape(()) + leg_s
-        transient = remove_device_legs(H, legs, delta_t)
-        notes["device_legs_removed_m"] = [float(legs.min()), float(legs.max())]
-        log.info("removed device legs of %.4f-%.4f m from the times", legs.min(), legs.max())
 
-    # 2. image order: (T, Sx, Sy) -> (T, Sy, Sx) = (T, H, W); grids (Sx, Sy, 3) -> (Sy, Sx, 3)
-    transient = np.swapaxes(transient, -1, -2)
-    if exhaustive:
-        transient = np.swapaxes(transient, 1, 2)
-    sg_m = sg.transpose(1, 0, 2)
-    sn_m = None if sn is None else sn.transpose(1, 0, 2)
-    lg_m = lg.transpose(1, 0, 2)
-    ln_m = None if ln is None else ln.transpose(1, 0, 2)
-
-    # 3. wall frame
-    if sn_m is not None:
-        tf = wall_frame_transform(sg_m, sn_m)
+def _remove_legs(w: _Layout, delta_t: float, source) -> None:
+    """Step 1: subtract the device legs (device -> wall spot) from the times."""
+    if w.sensor_xyz is None or w.laser_xyz is None:
+        raise CaptureError("times include the device legs but the device positions "
+                           "(laser_xyz, sensor_xyz) are missing", file=source,
+                           field="laser_xyz")
+    lx = np.asarray(w.laser_xyz, np.float64).reshape(3)
+    sx = np.asarray(w.sensor_xyz, np.float64).reshape(3)
+    leg_s = np.linalg.norm(w.sg - sx, axis=-1)  # (Sx, Sy)
+    leg_l = np.linalg.norm(w.lg - lx, axis=-1)  # (Sx, Sy) confocal, (1, 1) or (Lx, Ly)
+    if w.exhaustive:
+        legs = leg_l[:, :, None, None] + leg_s[None, None]
     else:
-        tf = None if np.allclose(sg_m[..., 2], 0.0, atol=1e-9) else _fit_frame(sg_m, source)
-    if tf is not None:
-        R, t = tf
-        sg_m, lg_m = _apply(R, t, sg_m), _apply(R, t, lg_m)
-        sn_m = None if sn_m is None else sn_m @ R.T
-        ln_m = None if ln_m is None else ln_m @ R.T
-        sensor_xyz = None if sensor_xyz is None else _apply(R, t, np.asarray(sensor_xyz,
-                                                                             np.float64))
-        laser_xyz = None if laser_xyz is None else _apply(R, t, np.asarray(laser_xyz,
-                                                                          np.float64))
-        if volume_bounds is not None:
-            vb = np.asarray(volume_bounds, np.float64)
-            corners = np.array([[vb[i, 0], vb[j, 1], vb[k, 2]] for i in (0, 1) for j in (0, 1)
-                                for k in (0, 1)])
-            c = _apply(R, t, corners)
-            volume_bounds = np.stack([c.min(0), c.max(0)])
-        notes["wall_frame"] = {"rotation": R.tolist(), "translation": t.tolist()}
+        legs = leg_l + leg_s if w.kind == "confocal" else leg_l.reshape(()) + leg_s
+    w.transient = remove_device_legs(w.transient, legs, delta_t)
+    w.notes["device_legs_removed_m"] = [float(legs.min()), float(legs.max())]
+    log.info("removed device legs of %.4f-%.4f m from the times", legs.min(), legs.max())
 
-    # 4. axis orientation
-    plan = _orient(sg_m)
+
+def _to_image_order(w: _Layout) -> None:
+    """Step 2: ``(T, Sx, Sy) -> (T, Sy, Sx) = (T, H, W)``; grids ``(Sx, Sy, 3) -> (Sy, Sx,
+    3)`` (and the laser axes of an exhaustive capture likewise)."""
+    w.transient = np.swapaxes(w.transient, -1, -2)
+    if w.exhaustive:
+        w.transient = np.swapaxes(w.transient, 1, 2)
+    w.sg, w.lg = w.sg.transpose(1, 0, 2), w.lg.transpose(1, 0, 2)
+    w.sn = None if w.sn is None else w.sn.transpose(1, 0, 2)
+    w.ln = None if w.ln is None else w.ln.transpose(1, 0, 2)
+
+
+def _to_wall_frame(w: _Layout, source) -> None:
+    """Step 3: move everything to the wall frame (wall on z = 0, normal +z) when the grid
+    is not already there: from the normals, or a plane fit without them."""
+    if w.sn is not None:
+        tf = wall_frame_transform(w.sg, w.sn)
+    else:
+        tf = None if np.allclose(w.sg[..., 2], 0.0, atol=1e-9) else _fit_frame(w.sg, source)
+    if tf is None:
+        return
+    R, t = tf
+    w.sg, w.lg = _apply(R, t, w.sg), _apply(R, t, w.lg)
+    w.sn = None if w.sn is None else w.sn @ R.T
+    w.ln = None if w.ln is None else w.ln @ R.T
+    if w.sensor_xyz is not None:
+        w.sensor_xyz = _apply(R, t, np.asarray(w.sensor_xyz, np.float64))
+    if w.laser_xyz is not None:
+        w.laser_xyz = _apply(R, t, np.asarray(w.laser_xyz, np.float64))
+    if w.volume_bounds is not None:
+        vb = np.asarray(w.volume_bounds, np.float64)
+        corners = np.array([[vb[i, 0], vb[j, 1], vb[k, 2]] for i in (0, 1) for j in (0, 1)
+                            for k in (0, 1)])
+        c = _apply(R, t, corners)
+        w.volume_bounds = np.stack([c.min(0), c.max(0)])
+    w.notes["wall_frame"] = {"rotation": R.tolist(), "translation": t.tolist()}
+
+
+def _orient_axes(w: _Layout) -> None:
+    """Step 4: transpose / flip so that x grows along W and y along H (the sensor axes,
+    and an exhaustive capture's laser axes)."""
+    plan = _orient(w.sg)
     if any(plan):
-        transient = _reorient_axes(transient, -2, -1, plan)
-        sg_m = _reorient_axes(sg_m, 0, 1, plan)
-        sn_m = None if sn_m is None else _reorient_axes(sn_m, 0, 1, plan)
-        if kind == "confocal":
-            lg_m, ln_m = sg_m, sn_m
-        notes["sensor_axes"] = dict(zip(("transposed", "flipped_h", "flipped_w"),
-                                        map(bool, plan), strict=True))
-    if exhaustive:
-        lplan = _orient(lg_m)
+        w.transient = _reorient_axes(w.transient, -2, -1, plan)
+        w.sg = _reorient_axes(w.sg, 0, 1, plan)
+        w.sn = None if w.sn is None else _reorient_axes(w.sn, 0, 1, plan)
+        if w.kind == "confocal":
+            w.lg, w.ln = w.sg, w.sn
+        w.notes["sensor_axes"] = dict(zip(("transposed", "flipped_h", "flipped_w"),
+                                          map(bool, plan), strict=True))
+    if w.exhaustive:
+        lplan = _orient(w.lg)
         if any(lplan):
-            transient = _reorient_axes(transient, 1, 2, lplan)
-            lg_m = _reorient_axes(lg_m, 0, 1, lplan)
-            ln_m = None if ln_m is None else _reorient_axes(ln_m, 0, 1, lplan)
-            notes["laser_axes"] = dict(zip(("transposed", "flipped_h", "flipped_w"),
-                                           map(bool, lplan), strict=True))
-    if notes:
-        metadata["layout"] = notes
-    return Capture(
-        transient=np.ascontiguousarray(transient), kind=kind,
-        sensor_grid_xyz=np.ascontiguousarray(sg_m), delta_t=delta_t, t_start=t_start,
-        laser_grid_xyz=np.ascontiguousarray(lg_m),
-        sensor_grid_normals=None if sn_m is None else np.ascontiguousarray(sn_m),
-        laser_grid_normals=None if ln_m is None else np.ascontiguousarray(ln_m),
-        sensor_xyz=sensor_xyz, laser_xyz=laser_xyz, volume_bounds=volume_bounds,
-        metadata=metadata, source=None if source is None else str(source),
-    )
+            w.transient = _reorient_axes(w.transient, 1, 2, lplan)
+            w.lg = _reorient_axes(w.lg, 0, 1, lplan)
+            w.ln = None if w.ln is None else _reorient_axes(w.ln, 0, 1, lplan)
+            w.notes["laser_axes"] = dict(zip(("transposed", "flipped_h", "flipped_w"),
+                                             map(bool, lplan), strict=True))
 
 
 def _fit_frame(grid: np.ndarray, source) -> tuple[np.ndarray, np.ndarray]:
