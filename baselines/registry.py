@@ -137,6 +137,9 @@ class Method:
         on the scan grid.
     reference : str
         The paper it comes from.
+    sweep : tuple of dict
+        Settings ``nlosnet eval`` tries besides the default: the method's options, and
+        eval's ``space_binning``, ``time_binning`` and ``depth_planes``.
     """
 
     name: str
@@ -148,6 +151,7 @@ class Method:
     iterative: bool = False
     lateral_voxels: bool = False
     reference: str = ""
+    sweep: tuple[dict, ...] = ()
 
     def __post_init__(self):
         bad = {k: v for k, v in self.kinds.items() if k not in KINDS or v not in HOW}
@@ -226,39 +230,45 @@ def _tol(t: float) -> Option:
 METHODS: dict[str, Method] = {m.name: m for m in (
     Method("bp", "back-projection", "baselines.backprojection:build_bp",
            (_WEIGHTING, _WALL_COSINES, _SKIP_EMPTY), lateral_voxels=True,
-           reference="Velten et al. 2012"),
+           reference="Velten et al. 2012", sweep=({"space_binning": 2},)),
     Method("fbp", "filtered back-projection (Laplacian / LoG, attenuation compensated)",
            "baselines.backprojection:build_fbp",
            (_o("filter", str, "laplacian", "volume filter", ("laplacian_z", "laplacian",
                                                              "log")),
             _o("sigma", float, 1.0, "width of the LoG's Gaussian (voxels)"),
             _WALL_COSINES, _SKIP_EMPTY), lateral_voxels=True,
-           reference="Velten et al. 2012; Arellano et al. 2017"),
+           reference="Velten et al. 2012; Arellano et al. 2017",
+           sweep=({"depth_planes": 45}, {"space_binning": 2})),
     Method("pf", "phasor-field (Morlet-filtered) back-projection",
            "baselines.phasor:build_pf", (_WAVELENGTH, _CYCLES, _WEIGHTING, _SKIP_EMPTY),
-           lateral_voxels=True, reference="Liu et al. 2019"),
+           lateral_voxels=True, reference="Liu et al. 2019",
+           sweep=({"wavelength": 0.04}, {"wavelength": 0.125})),
     Method("rsd", "fast phasor-field RSD propagation", "baselines.phasor:build_rsd",
            (_WAVELENGTH, _CYCLES, _o("pad", int, 2, "lateral zero-padding factor")),
            kinds={"confocal": "direct", "single_laser": "direct", "exhaustive": "moveout"},
-           reference="Liu et al. 2020"),
+           reference="Liu et al. 2020", sweep=({"wavelength": 0.04}, {"wavelength": 0.125})),
     Method("lct", "light-cone transform (Wiener)", "baselines.lct:build",
            (_o("snr", float, 10.0, "Wiener signal-to-noise ratio"),
             _o("lct_method", str, "wiener", "inverse filter", ("wiener", "bp")),
             _o("oversample", float, None, "time oversampling of the v grid",
                default_help="from the depth planes")),
-           kinds=_LIGHT_CONE, reference="O'Toole et al. 2018"),
+           kinds=_LIGHT_CONE, reference="O'Toole et al. 2018",
+           sweep=({"snr": 1.0}, {"snr": 100.0}, {"time_binning": 2})),
     Method("fk", "f-k migration", "baselines.fk:build",
            (_o("amplitude", str, "sqrt", "amplitude correction", ("sqrt", "linear")),),
-           kinds=_LIGHT_CONE, map_power=2, reference="Lindell et al. 2019"),
+           kinds=_LIGHT_CONE, map_power=2, reference="Lindell et al. 2019",
+           sweep=({"time_binning": 2}, {"space_binning": 2})),
     Method("cgls", "least squares with Tikhonov damping (CGLS)",
            "baselines.iterative_methods:build_cgls",
            (_iterations(30), _tol(1e-3),
             _o("damp", float, 1e-2, "Tikhonov weight (relative to ||A||^2)"), _WARM),
-           kinds=_SOLVER_KINDS, iterative=True, reference=_SOLVER_REF),
+           kinds=_SOLVER_KINDS, iterative=True, reference=_SOLVER_REF,
+           sweep=({"iterations": 5},)),
     Method("sart", "SART (simultaneous algebraic reconstruction)",
            "baselines.iterative_methods:build_sart",
            (_iterations(15), _tol(1e-4), _o("relax", float, 1.5, "relaxation factor"), _WARM),
-           kinds=_SOLVER_KINDS, iterative=True, reference=_SOLVER_REF),
+           kinds=_SOLVER_KINDS, iterative=True, reference=_SOLVER_REF,
+           sweep=({"iterations": 5},)),
     Method("admm", "ADMM with non-negativity, L1 and 3-D total variation",
            "baselines.iterative_methods:build_admm",
            (_iterations(15), _tol(1e-3),
@@ -266,7 +276,8 @@ METHODS: dict[str, Method] = {m.name: m for m in (
             _o("tv", float, 3e-2, "3-D TV weight (fraction of lambda_max)"),
             _o("rho", float, 0.5, "ADMM penalty (fraction of lambda_max)"),
             _o("inner", int, 2, "inner CG steps per iteration"), _WARM),
-           kinds=_SOLVER_KINDS, iterative=True, reference=_SOLVER_REF),
+           kinds=_SOLVER_KINDS, iterative=True, reference=_SOLVER_REF,
+           sweep=({"iterations": 5},)),
 )}
 
 

@@ -149,6 +149,9 @@ def child(spec: dict) -> dict:
                 tau.shape[1], None if kind == "confocal" else torch.as_tensor(z["laser"]))
     opts = dict(spec.get("options", {}))
     planes = spec.get("planes") if spec["method"] in ("bp", "fbp", "pf", "rsd") else None
+    # the method's module imported before timing (its builder is loaded on first use): an
+    # import, not part of building the method
+    registry.get(spec["method"]).load_builder()
     base = _reset_peak()
 
     def build():

@@ -21,9 +21,9 @@ The file given to ``nlosnet eval --settings`` is YAML (read with ``yaml.safe_loa
     default: [{}]            # every method not named
 
 Methods missing from the file run with their default settings only (``[{}]``) unless a
-``default`` entry says otherwise. The built-in sweep (:data:`DEFAULT_SWEEP`) covers lateral
-and time resolution, depth planes, the LCT's Wiener SNR, the phasor-field wavelength and the
-iterative solvers' iteration counts.
+``default`` entry says otherwise. The built-in sweep (:func:`default_sweep`, from each
+method's registry entry) covers lateral and time resolution, depth planes, the LCT's Wiener
+SNR, the phasor-field wavelength and the iterative solvers' iteration counts.
 """
 
 from __future__ import annotations
@@ -51,19 +51,12 @@ def method_options(method: str) -> set[str]:
 
 MODEL_KEYS = {"threads"}
 
-#: The built-in sweep (settings per method; the first is the method's default).
-DEFAULT_SWEEP: dict[str, list[dict]] = {
-    "bp": [{}, {"space_binning": 2}],
-    "fbp": [{}, {"depth_planes": 45}, {"space_binning": 2}],
-    "pf": [{}, {"wavelength": 0.04}, {"wavelength": 0.125}],
-    "rsd": [{}, {"wavelength": 0.04}, {"wavelength": 0.125}],
-    "lct": [{}, {"snr": 1.0}, {"snr": 100.0}, {"time_binning": 2}],
-    "fk": [{}, {"time_binning": 2}, {"space_binning": 2}],
-    "cgls": [{}, {"iterations": 5}],
-    "sart": [{}, {"iterations": 5}],
-    "admm": [{}, {"iterations": 5}],
-    "model": [{}],
-}
+def default_sweep() -> dict[str, list[dict]]:
+    """The built-in sweep: per registered method, the default then its registry entry's
+    ``sweep`` settings; models run with their default only."""
+    return {**{n: [{}, *map(dict, m.sweep)] for n, m in registry.METHODS.items()},
+            "model": [{}]}
+
 
 MAX_SETTINGS_BYTES = 1 << 20
 
@@ -128,7 +121,7 @@ def validate(method: str, setting, source=None) -> dict:
 
 def sweep_for(methods: list[str], spec: dict | None = None, source=None) -> dict[str, list]:
     """Settings per method: from ``spec`` (a loaded settings file) or the built-in sweep."""
-    spec = DEFAULT_SWEEP if spec is None else spec
+    spec = default_sweep() if spec is None else spec
     out = {}
     for m in methods:
         key = m if m in spec else ("model" if is_model(m) and "model" in spec else None)

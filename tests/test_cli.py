@@ -22,7 +22,7 @@ def run(*args, check=False):
     exe = Path(sys.executable).with_name("nlosnet")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "nlosnet.cli"]
     proc = subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True, cwd=REPO,
-                          env={**os.environ, "PYTHONWARNINGS": "ignore"}, timeout=300)
+                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc

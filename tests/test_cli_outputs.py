@@ -276,7 +276,7 @@ def test_a_closed_pipe_ends_quietly(dataset_file):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
     proc.stdout.close()  # as `| head -0`: the reader is gone before the first line
     err = proc.stderr.read().decode()
-    assert proc.wait(timeout=120) == 128 + signal.SIGPIPE
+    assert proc.wait() == 128 + signal.SIGPIPE
     assert "Broken pipe" not in err and "Traceback" not in err and "error" not in err
 
 

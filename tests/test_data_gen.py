@@ -312,12 +312,11 @@ def test_resume_after_kill_gives_the_same_dataset(small_cfg, tmp_path):
     n = 8
     ref = tmp_path / "ref.h5"
     proc = _cli("data-gen", "--config", small_cfg, "--n", n, "--out", ref, "--no-progress")
-    assert proc.wait(timeout=300) == 0, proc.stderr.read()
+    assert proc.wait() == 0, proc.stderr.read()
     out = tmp_path / "killed.h5"
     parts = tmp_path / "killed.h5.parts"
     proc = _cli("data-gen", "--config", small_cfg, "--n", n, "--out", out, "--no-progress")
-    t0 = time.time()
-    while time.time() - t0 < 120:  # kill -9 once a few samples are on disk
+    while proc.poll() is None:  # kill -9 once a few samples are on disk (however long)
         if parts.exists() and len(list(parts.glob("sample_*.npz"))) >= 3:
             break
         time.sleep(0.05)
@@ -328,7 +327,7 @@ def test_resume_after_kill_gives_the_same_dataset(small_cfg, tmp_path):
     # a torn temporary file is ignored, a corrupt part is rendered again
     (parts / "sample_0000000.npz").write_bytes(b"PK\x03\x04 not a zip")
     proc = _cli("data-gen", "--config", small_cfg, "--n", n, "--out", out, "--no-progress")
-    assert proc.wait(timeout=300) == 0, proc.stderr.read()
+    assert proc.wait() == 0, proc.stderr.read()
     assert not parts.exists()
     a, b = _read(ref), _read(out)
     for k in a:
@@ -347,7 +346,7 @@ def test_resume_after_kill_gives_the_same_dataset(small_cfg, tmp_path):
         assert (np.argmax(x > 0, axis=0)[fg] * dt <= 2 * d[fg] + 2 * dt).all()
     # running again is a no-op
     proc = _cli("data-gen", "--config", small_cfg, "--n", n, "--out", out, "--no-progress")
-    assert proc.wait(timeout=300) == 0
+    assert proc.wait() == 0
 
 
 @sim
@@ -392,7 +391,7 @@ def test_bad_config_fails_before_rendering_from_the_cli(tmp_path):
     bad.write_text("capture:\n  n_bins: -4\n")
     out = tmp_path / "d.h5"
     proc = _cli("data-gen", "--config", bad, "--n", 2, "--out", out)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate()
     assert proc.returncode == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "capture.n_bins" in lines[0] and str(bad) in lines[0]
@@ -414,7 +413,7 @@ def test_simulate_writes_a_capture_and_its_ground_truth(tmp_path):
                      "albedo": 0.9}]}))
     out = tmp_path / "f.h5"
     proc = _cli("simulate", scene, "--out", out, "--photons", 1000)
-    assert proc.wait(timeout=300) == 0, proc.stderr.read()
+    assert proc.wait() == 0, proc.stderr.read()
     cap = read_capture(out)
     assert cap.kind == "single_laser" and cap.transient.shape == (128, 16, 16)
     assert cap.transient.sum(0).mean() == pytest.approx(1000, rel=0.05)

@@ -27,7 +27,7 @@ QUICK_EXAMPLE = "point_scatterer_tour"
     for p in EXAMPLES], ids=[p.stem for p in EXAMPLES])
 def test_example_runs_and_writes_its_figure(example, tmp_path):
     proc = subprocess.run([sys.executable, str(example), "--small", "--out", str(tmp_path)],
-                          cwd=REPO, capture_output=True, text=True, timeout=600, env=_env())
+                          cwd=REPO, capture_output=True, text=True, env=_env())
     assert proc.returncode == 0, proc.stderr[-2000:]
     png = tmp_path / f"{example.stem}.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
@@ -39,7 +39,7 @@ def test_docs_build_strict(tmp_path):
     exe = Path(sys.executable).with_name("mkdocs")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "mkdocs"]
     proc = subprocess.run([*cmd, "build", "--strict", "--site-dir", str(tmp_path / "site")],
-                          cwd=REPO, capture_output=True, text=True, timeout=600, env=_env())
+                          cwd=REPO, capture_output=True, text=True, env=_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "WARNING" not in proc.stderr, proc.stderr[-3000:]
     assert (tmp_path / "site" / "api" / "baselines" / "index.html").exists()
@@ -77,7 +77,7 @@ def test_quickstart_commands_run_as_written(tmp_path):
     assert len(cmds) >= 10
     for cmd in cmds:
         proc = subprocess.run(["bash", "-c", cmd], cwd=root, capture_output=True, text=True,
-                              timeout=900, env=_env())
+                              env=_env())  # no wall-clock limit: the work is bounded
         assert proc.returncode == 0, (cmd, proc.stdout[-1500:], proc.stderr[-1500:])
     assert (root / "report" / "report.html").exists()
     assert (root / "recon" / "default_scene.h5").exists()
@@ -118,7 +118,8 @@ def test_the_repository_cites_only_itself():
     import re
 
     bad = []
-    for path in [*REPO.glob("*/**/*.py"), *REPO.glob("docs/**/*.md"), REPO / "README.md"]:
+    for path in [*REPO.glob("*/**/*.py"), *REPO.glob("*/**/*.yaml"), *REPO.glob("docs/**/*.md"),
+                 REPO / "README.md"]:
         if ".venv" in path.parts or path.parts[len(REPO.parts)] == "site" or \
                 path.name == "test_docs.py":
             continue

@@ -245,9 +245,10 @@ def test_eval_cli(demo_data, tmp_path):
 # ----------------------------------------------------------------------- stress
 @pytest.mark.slow
 def test_every_stress_case_passes_or_is_rejected_with_a_reason():
+    from eval.cli import default_methods
     from eval.stress import CASES, stress
 
-    methods = ["bp", "fbp", "pf", "rsd", "lct", "fk", "cgls", "sart", "admm", "shipped"]
+    methods = list(default_methods())  # every registered method and the shipped model
     res = stress(methods, size="small", progress=False)
     assert len(res["cases"]) == len(methods) * len(CASES)
     bad = [c for c in res["cases"] if c["status"] == "fail"]

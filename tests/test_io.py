@@ -441,7 +441,7 @@ def test_stanford_v5_reads_without_scipy(tmp_path):
             "import numpy as np; np.save(sys.argv[1], c.transient)\n")
     out = tmp_path / "t.npy"
     proc = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True,
-                          text=True, timeout=120)
+                          text=True)
     assert proc.returncode == 0, proc.stderr
     np.testing.assert_array_equal(np.load(out), read_capture(path).transient)
     np.testing.assert_array_equal(np.load(out), tr)

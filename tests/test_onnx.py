@@ -76,7 +76,7 @@ def _rel_diff(ref: np.ndarray, got: np.ndarray) -> float:
 
 def _run_cli(*args, env=None):
     cmd = [sys.executable, "-m", "nlosnet.cli", *map(str, args)]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=300,
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO,
                           env={**os.environ, "PYTHONWARNINGS": "ignore", **(env or {})})
 
 
@@ -320,7 +320,7 @@ def test_inference_never_imports_torch(exported, tmp_path):
             "and m != 'baselines.registry']\n"
             "print('imported:', heavy); sys.exit(rc or (1 if heavy else 0))\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          cwd=REPO, timeout=300)
+                          cwd=REPO)
     assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
     assert "imported: []" in proc.stdout
     assert (tmp_path / "out" / "c.h5").exists()

@@ -15,7 +15,8 @@ from baselines import registry
 ROOT = Path(__file__).resolve().parents[1]
 TOY = registry.Method("toy", "time of flight at each plane (a test's toy)", "toy_method:build",
                       (registry.Option("gain", float, 2.0, "scale of the volume"),),
-                      kinds={"confocal": "direct"}, reference="none (a test)")
+                      kinds={"confocal": "direct"}, reference="none (a test)",
+                      sweep=({"gain": 0.5},))
 
 
 def _help(capsys, argv) -> str:
@@ -40,6 +41,9 @@ def test_a_toy_method_is_one_module_plus_one_entry(tmp_path, capsys):
         assert "toy time of flight" in flat and "--gain GAIN" in flat
         assert "toy: scale of the volume (default 2.0)" in flat
         assert "toy" in _methods("all")
+        from eval.settings import default_sweep
+
+        assert default_sweep()["toy"] == [{}, {"gain": 0.5}]
         assert "| `toy` | time of flight at each plane" in registry.markdown_table()
         # it runs from the command line, with its option checked there and in the builder
         cap = tmp_path / "scene.h5"

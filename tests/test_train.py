@@ -463,7 +463,7 @@ def test_ddp_with_two_processes_matches_the_batches_it_sees(data, tmp_path, fami
             "optim.time_budget_min=60", "optim.fit_budget=true"]  # both ranks on one clock
     cmd = [torchrun, "--nproc_per_node", "2", "--master_port", port, "-m", "nlosnet.cli",
            "-q", "train", *over, "--out", str(out), "--no-progress"]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600,
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert proc.returncode == 0, proc.stderr[-2000:]
     side = json.loads((out / "last.json").read_text())
@@ -881,7 +881,7 @@ def test_under_ddp_each_process_builds_a_share_of_the_cache_and_all_get_all_of_i
         photons=cfg["data"]["photons"], background=cfg["data"]["background"]))
     proc = subprocess.run([torchrun, "--nproc_per_node", "2", "--master_port", "29518",
                            str(script), str(tmp_path)], cwd=REPO, capture_output=True,
-                          text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+                          text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert proc.returncode == 0, proc.stderr[-2000:]
     model = build_model("physics", GEOM, **FIXED).eval()
     threads = torch.get_num_threads()

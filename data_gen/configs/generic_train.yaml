@@ -1,4 +1,4 @@
-# The default configuration (conventions.md) with the two generic, seeded random families
+# The default configuration (docs/concepts.md) with the two generic, seeded random families
 # added to the training draw: `polygon` (random star-shaped planar polygons, concave in
 # general) and `blob` (random star-shaped solids with bumps and dents). They stand in for
 # shapes no named family covers; digits and meshes stay held out for the test split.

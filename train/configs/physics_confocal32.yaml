@@ -2,8 +2,8 @@
 # (4 cm) -> its LCT -> 45 depth planes (the LCT's own 2 cm depth resolution) -> 2-D U-Net
 # (base 16, BatchNorm folded into the convolutions by onnxruntime, residual blocks), shipped
 # with views: 4 (python -m train.ship ... --views 4: the maps are the mean over 4
-# symmetries of the scan, the U-Net run on each; about 8 ms in onnxruntime at batch 1, the
-# 10 ms budget of issue 6). Data: 12000 scenes, the
+# symmetries of the scan, the U-Net run on each; about 8 ms in onnxruntime at batch 1, within
+# the 10 ms per-capture inference budget). Data: 12000 scenes, the
 # default train split (1000, seed 0) plus 2000 rendered with --seed 1, 3000 with --seed 2
 # from data_gen/configs/generic_train.yaml (the default draw plus random polygons and blobs)
 # and 6000 with --seed 3 (see nlosnet/zoo/physics_confocal32.json "reproduce"); the eight

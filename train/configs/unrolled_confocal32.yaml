@@ -1,6 +1,6 @@
 # The unrolled model (3 data-consistency steps with the LCT model and its adjoint,
 # learned regularisers), same augmentation and 29-minute budget as the shipped physics
-# model (issue 5), on its 6000 training scenes (the default train split plus --seed 1 and
+# model, on its 6000 training scenes (the default train split plus --seed 1 and
 # --seed 2). It has no parameter-free front end to cache (its steps after the initial LCT
 # are learned): an epoch of 6000 scenes took 510-530 s on 2 cores, so the budget holds 4 of
 # the 5 scheduled epochs (about 35 min: the budget is checked at the end of each epoch).
