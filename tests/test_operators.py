@@ -4,9 +4,9 @@ One test, one tolerance formula (it follows the dtype): a new operator is one mo
 
 import pytest
 import torch
+from test_forward import make_op
 
-from baselines.forward import ThreeBounceOperator
-from baselines.geometry import Scan, VoxelGrid, lateral_voxels, plane_centres, wall_grid
+from baselines.geometry import Scan, lateral_voxels, plane_centres, wall_grid
 from baselines.iterative import Gradient3D
 from baselines.iterative_methods import LightConeOperator, VoxelOperator
 from baselines.lct import LCT
@@ -14,25 +14,15 @@ from baselines.linear import LinearOperator
 
 
 def _scan(kind, n=3, T=30, dt=0.06):
-    laser = {"confocal": None, "single_laser": torch.tensor([[[0.1, -0.05, 0.0]]]),
-             "exhaustive": wall_grid(0.4, 2, 0.3, 1)}[kind]
-    if kind == "exhaustive":
-        n = 2  # 2 lasers x 4 sensors: gradcheck's numerical Jacobian stays small
+    laser = torch.tensor([[[0.1, -0.05, 0.0]]]) if kind == "single_laser" else None
     return Scan(kind, wall_grid(0.8, n), dt, 0.1, T, laser)
 
 
 def _three_bounce(kind, cosines=False):
-    def make():
-        vox = VoxelGrid.regular((-0.4, 0.4), (-0.4, 0.4), (0.3, 0.7), (3, 3, 3))
-        normals = None
-        if cosines:
-            normals = torch.randn(*vox.shape, 3, generator=torch.Generator().manual_seed(0),
-                                  dtype=torch.float64)
-            normals[..., 2] = -normals[..., 2].abs() - 0.5  # mostly facing the wall
-            normals = normals / normals.norm(dim=-1, keepdim=True)
-        return ThreeBounceOperator(_scan(kind), vox, wall_cosines=cosines,
-                                   voxel_normals=normals, chunk_elements=64)
-    return make
+    # 2 x 1 sensors for the exhaustive kind (x 2 x 2 lasers): gradcheck's numerical
+    # Jacobian stays small
+    n = 2 if kind == "exhaustive" else 3
+    return lambda: make_op(kind, wall_cosines=cosines, normals=cosines, n=n, T=30, dt=0.06)
 
 
 def _lct():
