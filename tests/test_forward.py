@@ -5,9 +5,9 @@ import math
 import pytest
 import torch
 
-from baselines import Scan, ThreeBounceOperator, VoxelGrid, wall_grid
+from baselines import Scan, ThreeBounceOperator, VoxelGrid, registry, wall_grid
 
-KINDS = ["confocal", "single_laser", "exhaustive"]
+KINDS = list(registry.KINDS)
 
 
 def make_op(kind, wall_cosines=False, normals=False, n=4, T=40, dt=0.04, skip=True):

@@ -4,6 +4,7 @@ import h5py
 import numpy as np
 import pytest
 
+from baselines import registry
 from nlosnet.errors import CaptureError
 from nlosnet.io import DatasetFile, detect_format, read_capture, write_capture, write_dataset
 from nlosnet.io.layout import remove_device_legs
@@ -11,7 +12,7 @@ from nlosnet.io.layout import remove_device_legs
 from conftest import small_capture
 from foreign import write_stanford, write_ytal, write_zaragoza
 
-KINDS = ["confocal", "single_laser", "exhaustive"]
+KINDS = list(registry.KINDS)
 
 
 def _same_geometry(a, b, atol=1e-9):
