@@ -40,7 +40,7 @@ CLASSICAL = registry.names(iterative=False)
 class Acc:
     def __init__(self, held=None):
         self.sq = self.ab = self.n = self.inter = self.union = 0.0
-        self.psnr, self.times, self.per_sample = [], [], []
+        self.psnr, self.times, self.per_sample, self.bias = [], [], [], []
         self.held = held  # per sample: True where a held-out family is in the scene
 
     def add(self, depth, albedo, mask, gt_d, gt_a, gt_m, seconds):
@@ -48,6 +48,7 @@ class Acc:
         e = (depth - gt_d)[m]
         self.sq += float((e ** 2).sum())
         self.per_sample.append((float((e ** 2).sum()), int(m.sum())))
+        self.bias.append(float(e.mean()) if m.any() else float("nan"))
         self.ab += float(np.abs(e).sum())
         self.n += int(m.sum())
         self.inter += float((mask & m).sum())
@@ -108,6 +109,7 @@ def main() -> int:
     with DatasetFile(args.test) as ds:
         tmpl = ds.capture(0)
         cfg_scenes = ds.metadata.get("config", {}).get("scenes", {})
+        checkset = ds.metadata.get("checkset")  # the independent set: scenes by name
     held_fams = set(cfg_scenes.get("held_out", []))  # the families its config holds out
     with h5py.File(args.test, "r") as h5:
         n = min(args.n, h5["transient"].shape[0])
@@ -116,7 +118,7 @@ def main() -> int:
         specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
     held = [any(o["shape"] in held_fams for o in s["objects"]) for s in specs]
     models = {Path(p).parent.name + "/" + Path(p).name: load_checkpoint(p) for p in args.model}
-    results = {}
+    results, accs = {}, {}
     for level in args.levels:
         photons, background = LEVELS[level]
         rng = np.random.default_rng([args.seed, int(photons or 0), int(1000 * background)])
@@ -128,6 +130,7 @@ def main() -> int:
                 r = reconstruct_capture(cap, method)
                 acc.add(r.depth, r.albedo, r.mask, gt_d[i], gt_a[i], gt_m[i], r.runtime_s)
             results[(level, method)] = acc.row()
+            accs[(level, method)] = acc
             print(f"  {level:12s} {method:14s} {results[(level, method)]}", file=sys.stderr,
                   flush=True)
         for name, model in models.items():
@@ -140,6 +143,7 @@ def main() -> int:
                     dt = time.perf_counter() - t0
                     acc.add(p[0], p[1], p[2] > 0, gt_d[i], gt_a[i], gt_m[i], dt)
             results[(level, name)] = acc.row()
+            accs[(level, name)] = acc
             print(f"  {level:12s} {name:14s} {results[(level, name)]}", file=sys.stderr,
                   flush=True)
     print(f"## Test split: {args.test}, {n} samples ({sum(held)} with held-out families)")
@@ -181,10 +185,55 @@ def main() -> int:
     for (level, method), r in results.items():
         print(f"| {level:12s} | {method:22s} | {mm(r['depth_rmse_held_mm'])} | "
               f"{mm(r['depth_rmse_seen_mm'])} |")
+    scenes = None
+    if checkset:
+        scenes = [e["name"] for e in checkset[:n]]
+        _per_scene_tables(scenes, args.levels[0], accs)
     if args.json:
-        Path(args.json).write_text(json.dumps(
-            [{"noise": k[0], "method": k[1], **v} for k, v in results.items()], indent=1))
+        rows = [{"noise": k[0], "method": k[1], **v} for k, v in results.items()]
+        if scenes:
+            for r in rows:
+                a = accs[(r["noise"], r["method"])]
+                r["per_scene"] = {name: {"depth_rmse_mm": _scene_rmse(q),
+                                         "bias_mm": 1000 * b}
+                                  for name, q, b in zip(scenes, a.per_sample, a.bias,
+                                                        strict=True)}
+        Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0
+
+
+def _scene_rmse(q) -> float:
+    return 1000 * math.sqrt(q[0] / q[1]) if q[1] else float("nan")
+
+
+def _per_scene_tables(scenes: list[str], level: str, accs: dict) -> None:
+    """The check set, scene by scene at one noise level: depth RMSE (mm) of every method,
+    their mean over scenes, and the signed depth bias on the fronto-parallel planes (mean
+    of estimate - truth on the true mask, mm; positive: too deep)."""
+    methods = [m for (lv, m) in accs if lv == level]
+    w = max(12, *(len(m) for m in methods))
+    print()
+    print(f"## Check set, scene by scene ({level}): depth RMSE mm")
+    print()
+    print("| scene | " + " | ".join(f"{m:>{w}s}" for m in methods) + " |")
+    print("|---|" + "|".join("-" * (w + 2) for _ in methods) + "|")
+    per = {m: [_scene_rmse(q) for q in accs[(level, m)].per_sample] for m in methods}
+    for i, name in enumerate(scenes):
+        print(f"| {name} | " + " | ".join(f"{per[m][i]:{w}.1f}" for m in methods) + " |")
+    print("| **mean over scenes** | " + " | ".join(
+        f"{float(np.nanmean(per[m])):{w}.1f}" for m in methods) + " |")
+    planes = [i for i, name in enumerate(scenes) if name.startswith("plane_")
+              and name[6:].replace(".", "", 1).isdigit()]
+    if planes:
+        print()
+        print(f"## Check set: depth bias on fronto-parallel planes ({level}), mm "
+              f"(estimate - truth; positive: too deep)")
+        print()
+        print("| plane | " + " | ".join(f"{m:>{w}s}" for m in methods) + " |")
+        print("|---|" + "|".join("-" * (w + 2) for _ in methods) + "|")
+        for i in planes:
+            print(f"| {scenes[i]} | " + " | ".join(
+                f"{1000 * accs[(level, m)].bias[i]:{w}.1f}" for m in methods) + " |")
 
 
 if __name__ == "__main__":

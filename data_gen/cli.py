@@ -108,6 +108,25 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_checkset(args) -> int:
+    from data_gen.checkset import SCENES, load_scenes, write_checkset
+    from nlosnet.geometry import DEFAULT_GEOMETRY
+
+    geometry = DEFAULT_GEOMETRY
+    if args.model:
+        from nlosnet import zoo
+        from nlosnet.geometry import CaptureGeometry
+
+        geometry = CaptureGeometry.from_dict(zoo.card(args.model)["geometry"])
+    scenes = args.scenes or SCENES
+    out = write_checkset(args.out, geometry, scenes=scenes, spp=args.spp, seed=args.seed,
+                         progress=not args.no_progress, overwrite=args.overwrite)
+    n = len(load_scenes(scenes))
+    print(f"checkset: {n} scenes at {geometry.n_points}x{geometry.n_points}x"
+          f"{geometry.n_bins} ({geometry.delta_t * 100:g} cm bins) -> {out}")
+    return 0
+
+
 def register(sub) -> None:
     """Add the data-gen, data-merge and simulate subcommands to ``nlosnet``'s parser."""
     p = sub.add_parser("data-gen", help="render a dataset split with Mitsuba + mitransient",
@@ -157,3 +176,23 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace an --out (or its ground truth) of another run")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("checkset", help="render the independent check set of hand-placed "
+                                        "scenes",
+                       description="Render the hand-placed scenes of the independent check "
+                                   "set (data_gen/checkset/scenes.yaml: planes at stated "
+                                   "depths, tilted planes, steps, glyphs, solids, an occluder, "
+                                   "a back wall) noise-free at a model's geometry, into a "
+                                   "dataset file that bench/bench_models.py --test re-noises. "
+                                   "For reporting, never for choosing between runs.")
+    p.add_argument("--out", required=True, help="output dataset .h5")
+    p.add_argument("--model", help="render at this shipped model's geometry (default: the "
+                                   "default geometry)")
+    p.add_argument("--scenes", help="scene list YAML (default: the package's check set)")
+    p.add_argument("--spp", type=int, help="samples per scan point (default 1024)")
+    p.add_argument("--seed", type=int, default=0, help="render seed of the first scene "
+                                                       "(default 0)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an --out of another run")
+    p.set_defaults(func=cmd_checkset)

@@ -1,0 +1,65 @@
+"""The independent check set: hand-written scenes, valid at the shipped geometry, rendered
+with their stated depths as ground truth, written as a dataset the model bench reads."""
+
+import json
+
+import numpy as np
+import pytest
+from test_data_gen import sim
+
+from data_gen.checkset import load_scenes, scene_spec, write_checkset
+from data_gen.config import ConfigError
+from nlosnet.geometry import DEFAULT_GEOMETRY, CaptureGeometry
+
+
+def test_every_scene_is_valid_at_the_default_geometry_and_states_its_depth():
+    scenes = load_scenes()
+    assert len(scenes) >= 18 and len({s["name"] for s in scenes}) == len(scenes)
+    for s in scenes:
+        spec = scene_spec(s, DEFAULT_GEOMETRY)
+        assert spec["capture"]["n_points"] == 32 and spec["volume"]["z_max"] == 1.2
+        assert s["depth"]  # what the depth should be, in words
+    shapes = {o["shape"] for s in scenes for o in s["objects"]}
+    assert {"rect", "letter", "digit", "sphere", "cube", "cylinder"} <= shapes
+    assert any(s.get("clutter", {}).get("back_wall") for s in scenes)
+
+
+def test_a_scene_outside_the_volume_or_with_unknown_keys_is_refused(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scenes:\n  - {name: far, depth: 2 m, objects: [{shape: rect, size: 0.3, "
+                   "position: [0, 0, 2.0], albedo: 0.5}]}\n")
+    with pytest.raises(ConfigError, match="far.*outside the hidden volume"):
+        scene_spec(load_scenes(bad)[0], DEFAULT_GEOMETRY)
+    bad.write_text("scenes:\n  - {name: a, depth: x, objects: [], colour: red}\n")
+    with pytest.raises(ConfigError, match="scenes\\[0\\]"):
+        load_scenes(bad)
+
+
+@sim
+def test_the_check_set_renders_to_a_dataset_with_its_stated_depths(tmp_path):
+    from nlosnet.io.nlosnet_h5 import DatasetFile
+
+    scenes = tmp_path / "two.yaml"
+    scenes.write_text(
+        "scenes:\n"
+        "  - {name: plane_0.70, depth: plane at 0.70 m, objects: [{shape: rect, size: 0.4, "
+        "position: [0, 0, 0.7], albedo: 0.8}]}\n"
+        "  - {name: occluder, depth: the nearer plane, objects: ["
+        "{shape: rect, size: 0.2, position: [0, 0, 0.5], albedo: 0.8}, "
+        "{shape: rect, size: 0.6, position: [0, 0, 0.95], albedo: 0.8}]}\n")
+    g = CaptureGeometry(n_points=8, n_bins=256)
+    out = write_checkset(tmp_path / "check.h5", g, scenes=scenes, spp=64, progress=False)
+    with DatasetFile(out) as ds:
+        assert len(ds) == 2 and ds.metadata["checkset"][1]["name"] == "occluder"
+        assert ds.metadata["geometry"] == g.to_dict()
+        cap, gt = ds.capture(0), ds.ground_truth(0)
+        assert cap.transient.shape == (256, 8, 8) and cap.transient.sum() > 0
+        assert np.allclose(gt["depth"][gt["mask"]], 0.7, atol=1e-4)
+        occ = ds.ground_truth(1)
+        assert occ["mask"].any() and np.isclose(occ["depth"][occ["mask"]].min(), 0.5,
+                                                atol=1e-4)
+    import h5py
+
+    with h5py.File(out, "r") as h5:  # noise-free: the bench re-noises transient_clean
+        np.testing.assert_array_equal(h5["transient"][0], h5["transient_clean"][0])
+        assert json.loads(h5["scene_spec"].asstr()[0])["family"] == "checkset"
