@@ -146,11 +146,26 @@ class OnnxModel:
 # ---------------------------------------------------------------------- adapting captures
 @dataclass
 class Fitted:
-    """A capture brought to a model's geometry."""
+    """A capture brought to a model's geometry, and how the maps go back to it.
+
+    ``rows`` / ``cols`` (optional) index the model's map for each of the capture's rows and
+    columns (nearest pixel); without them the maps are repeated back over ``space_factor``
+    blocks. ``depth_scale`` multiplies the model's depths (a capture rescaled into the
+    model's frame gets its depths back in its own).
+    """
 
     transient: np.ndarray  # (T, H, W) float32
     space_factor: int = 1  # scan-point blocks summed (maps are repeated back)
     steps: list[str] = field(default_factory=list)
+    rows: np.ndarray | None = None
+    cols: np.ndarray | None = None
+    depth_scale: float = 1.0
+
+    def back(self, a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """A model's ``(n, n)`` map on the capture's ``shape`` grid."""
+        if self.rows is None:
+            return repeat_back(a, self.space_factor, shape)
+        return a[np.ix_(self.rows, self.cols)]
 
 
 def _ratio(a: float, b: float, tol: float = 1e-6) -> int | None:
@@ -162,6 +177,56 @@ def _ratio(a: float, b: float, tol: float = 1e-6) -> int | None:
 
 def fit_capture(cap, geometry, source=None) -> Fitted:
     """Bring ``cap`` (a :class:`~nlosnet.capture.Capture`) to ``geometry``.
+
+    First exactly (:func:`fit_exact`: crops, integer bin and block sums). A confocal capture
+    that cannot be fitted exactly is rescaled into the model's frame instead
+    (:func:`fit_rescaled`); anything else is refused with the error of the exact fit.
+    """
+    cap, gated = _gate_direct_light(cap)
+    try:
+        fit = fit_exact(cap, geometry, source)
+    except CaptureError as exact:
+        if cap.kind != "confocal" or geometry.kind != "confocal":
+            raise
+        try:
+            fit = fit_rescaled(cap, geometry, source)
+        except CaptureError as other:
+            where = f"field '{other.field}': " if other.field != exact.field else ""
+            raise CaptureError(f"{exact.message}; nor can it be rescaled into the model's "
+                               f"frame: {where}{other.message}", file=exact.file,
+                               field=exact.field) from None
+    fit.steps[:0] = gated
+    return fit
+
+
+def _gate_direct_light(cap):
+    """``cap`` with the bins below ``metadata['direct_light_path_m']`` set to zero (the
+    direct light a real capture records first), and the step's description."""
+    gate = cap.metadata.get("direct_light_path_m")
+    if not isinstance(gate, int | float) or not gate > cap.t_start:
+        return cap, []
+    k = min(cap.n_bins, int(np.ceil((gate - cap.t_start) / cap.delta_t - 1e-9)))
+    tr = np.array(cap.transient, copy=True)
+    tr[:k] = 0
+    return cap.replace(transient=tr), [f"direct light gated: the {k} bins below {gate:.4g} m "
+                                       f"of path set to 0"]
+
+
+def _check_depths(cap, g, s: float, src) -> None:
+    """Refuse a capture that records hidden depths outside the model's range (scaled by
+    ``s`` into the model's frame)."""
+    vb = cap.volume_bounds
+    if vb is None:
+        return
+    z0, z1 = float(vb[0][2]) * s, float(vb[1][2]) * s
+    if z0 < g.z_min - 1e-6 or z1 > g.z_max + 1e-6:
+        raise CaptureError(f"hidden depths {vb[0][2]:.3g}-{vb[1][2]:.3g} m; this model covers "
+                           f"{g.z_min / s:.3g}-{g.z_max / s:.3g} m at this wall size; use "
+                           f"nlosnet reconstruct", file=src, field="volume_bounds")
+
+
+def fit_exact(cap, geometry, source=None) -> Fitted:
+    """Bring ``cap`` (a :class:`~nlosnet.capture.Capture`) to ``geometry`` exactly.
 
     Allowed: a time window that covers the model's (cropped to it, bins aligned), bins
     an integer fraction of the model's (summed), and a scan of the same wall region at an
@@ -175,6 +240,7 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
 
     g = geometry
     src = source or cap.source
+    _check_depths(cap, g, 1.0, src)
     steps: list[str] = []
     k = _ratio(g.delta_t, cap.delta_t)
     if k is None:
@@ -208,6 +274,93 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
         steps.append(f"{f}x{f} scan points summed into each of {g.n_points}x{g.n_points}; "
                      f"maps repeated back to {h}x{w}")
     return Fitted(np.ascontiguousarray(cap.transient, dtype=np.float32), f, steps)
+
+
+def overlap_matrix(src_edges: np.ndarray, dst_edges: np.ndarray) -> np.ndarray:
+    """``(n_dst, n_src)``: the fraction of each source interval inside each destination
+    interval (edges increasing). Applied to counts it conserves them where the destination
+    covers the source (count-conserving fractional rebinning)."""
+    lo = np.maximum(dst_edges[:-1, None], src_edges[None, :-1])
+    hi = np.minimum(dst_edges[1:, None], src_edges[None, 1:])
+    width = np.diff(src_edges)[None, :]
+    return np.clip(hi - lo, 0.0, None) / width
+
+
+def fit_rescaled(cap, geometry, source=None) -> Fitted:
+    """Bring a confocal capture of another wall size, scan density, bin width or time offset
+    to ``geometry`` (``docs/concepts.md``, "Defaults"):
+
+    1. **scale**: a confocal transient is the same scene scaled when wall, path and depth
+       scale together, so the capture's frame is scaled by ``s = model wall / capture
+       wall`` (its regular grid's side, ``n`` pixel pitches) and the model's depths are
+       divided by ``s`` on the way back; ``s`` must lie in [0.5, 2];
+    2. (the direct light is gated before, by :func:`fit_capture`);
+    3. **time**: count-conserving fractional rebinning onto the model's bins (each capture
+       bin's counts split over the model bins it overlaps); a capture bin, once scaled, may
+       not be wider than the model's;
+    4. **space**: count-conserving area resampling of the scan grid onto the model's
+       ``n x n`` pixels; the maps come back by nearest pixel.
+
+    A capture that records hidden-volume depths outside the model's range (scaled) is
+    refused.
+    """
+    g = geometry
+    src = source or cap.source
+    grid = np.asarray(cap.sensor_grid_xyz, np.float64)
+    h, w = grid.shape[:2]
+    if h != w or h < 2:
+        raise CaptureError(f"a {h}x{w} scan; this model takes square scans of 2 points or "
+                           f"more per side", file=src, field="sensor_grid_xyz")
+    dx = grid[0, 1, 0] - grid[0, 0, 0]
+    dy = grid[1, 0, 1] - grid[0, 0, 1]
+    want = grid[0, 0, :2] + np.stack(np.meshgrid(np.arange(w) * dx, np.arange(h) * dy,
+                                                 indexing="xy"), -1)
+    if not (dx > 0 and abs(dx - dy) <= 1e-6 * dx
+            and np.abs(grid[..., :2] - want).max() <= 1e-3 * dx
+            and np.abs(grid[..., 2]).max() <= 1e-3 * dx):
+        raise CaptureError("the scan is not a regular square grid on the wall plane; resample "
+                           "it or use nlosnet reconstruct", file=src, field="sensor_grid_xyz")
+    side = w * dx
+    s = g.wall_size / side
+    if not (0.5 <= s <= 2.0):
+        raise CaptureError(f"a {side:.3g} m wall region; this model ({g.wall_size:g} m) serves "
+                           f"walls of {g.wall_size / 2:g}-{2 * g.wall_size:g} m; use nlosnet "
+                           f"reconstruct", file=src, field="sensor_grid_xyz")
+    steps = [f"scaled by {s:.4g} into the model's frame (wall {side:.3g} m -> "
+             f"{g.wall_size:g} m; depths scaled back)"]
+    _check_depths(cap, g, s, src)
+    dt, t0 = cap.delta_t * s, cap.t_start * s
+    if dt > g.delta_t * (1 + 1e-6):
+        raise CaptureError(f"bins of {cap.delta_t:g} m ({dt:g} m scaled); this model takes bins "
+                           f"up to {g.delta_t / s:g} m at this wall size", file=src,
+                           field="delta_t")
+    tr = np.asarray(cap.transient, np.float64)
+    need0, need1 = 2 * g.z_min, 2 * g.z_max  # the straight-ahead returns of its depths
+    if t0 > need0 + 1e-6 or t0 + cap.n_bins * dt < need1 - 1e-6:
+        raise CaptureError(f"time window [{cap.t_start:.4g}, {cap.t_end:.4g}) m of path; "
+                           f"this model's depths need [{need0 / s:.4g}, {need1 / s:.4g}) m "
+                           f"covered at this wall size", file=src, field="t_start")
+    src_edges = t0 + np.arange(cap.n_bins + 1) * dt
+    dst_edges = g.t_start + np.arange(g.n_bins + 1) * g.delta_t
+    wt = overlap_matrix(src_edges, dst_edges)  # (T_m, T_c)
+    live = np.nonzero(wt.any(0))[0]
+    if live.size == 0:
+        raise CaptureError(f"time window [{cap.t_start:.4g}, {cap.t_end:.4g}) m of path does "
+                           f"not overlap the model's", file=src, field="t_start")
+    tr = np.tensordot(wt[:, live], tr[live], axes=(1, 0))  # (T_m, H, W)
+    steps.append(f"{cap.n_bins} bins of {cap.delta_t:g} m rebinned (count-conserving) into "
+                 f"{g.n_bins} of {g.delta_t:g} m")
+    n = g.n_points
+    if h != n:
+        edges_c = np.arange(h + 1) / h
+        edges_m = np.arange(n + 1) / n
+        ws = overlap_matrix(edges_c, edges_m)  # (n, h)
+        tr = np.einsum("ih,thw,jw->tij", ws, tr, ws)
+        steps.append(f"{h}x{w} scan points resampled (count-conserving) onto {n}x{n}; maps "
+                     f"back by nearest pixel")
+    idx = np.minimum(((np.arange(h) + 0.5) * n / h).astype(int), n - 1)
+    return Fitted(np.ascontiguousarray(tr, dtype=np.float32), 1, steps, idx, idx.copy(),
+                  1.0 / s)
 
 
 # ---------------------------------------------------------------------- in memory
@@ -246,12 +399,15 @@ def run_fitted(captures, fits: list[Fitted], model) -> list[Reconstruction]:
     dt = (time.perf_counter() - t0) / len(fits)
     out = []
     for j, (cap, fit) in enumerate(zip(captures, fits, strict=True)):
-        f, shape = fit.space_factor, cap.grid_shape
+        shape = cap.grid_shape
+        depth = np.asarray(res["depth"][j], np.float32) * np.float32(fit.depth_scale)
         out.append(Reconstruction(
-            model.method, repeat_back(np.asarray(res["depth"][j], np.float32), f, shape),
-            repeat_back(np.asarray(res["albedo"][j], np.float32), f, shape),
-            repeat_back(np.asarray(res["mask_logit"][j]) > 0, f, shape), dt,
-            metadata={**model.info, "fitted": fit.steps}, sensor_grid=cap.sensor_grid_xyz))
+            model.method, fit.back(depth, shape),
+            fit.back(np.asarray(res["albedo"][j], np.float32), shape),
+            fit.back(np.asarray(res["mask_logit"][j]) > 0, shape), dt,
+            metadata={**model.info, "fitted": fit.steps,
+                      **({"depth_scale": fit.depth_scale} if fit.depth_scale != 1 else {})},
+            sensor_grid=cap.sensor_grid_xyz))
     return out
 
 
@@ -438,9 +594,9 @@ def _write_one(model, it, cap, res: Reconstruction, out, png) -> Reconstruction:
     if png:
         from nlosnet.figures import maps_figure
 
-        g = model.geometry
+        g, k = model.geometry, res.metadata.get("depth_scale", 1.0)
         png_path = maps_figure(out / f"{it.stem}.png", res.depth, res.albedo, res.mask,
-                               cap.sensor_grid_xyz, (g.z_min, g.z_max),
+                               cap.sensor_grid_xyz, (g.z_min * k, g.z_max * k),
                                title=f"{it.stem}: {model.name} ({res.runtime_s * 1e3:.1f} ms)",
                                run=res.metadata["run"])
         res.metadata["png"] = str(png_path)

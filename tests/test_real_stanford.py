@@ -124,3 +124,24 @@ def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
                                 res.albedo, res.mask, cap.sensor_grid_xyz,
                                 title=f"{name}: {method} ({res.runtime_s:.2f} s)")
     assert (out / f"{stem}.png").stat().st_size > 20_000 and png is not None
+
+
+@pytest.mark.parametrize("name", sorted(FILES))
+def test_the_shipped_model_accepts_every_real_capture(name):
+    """A 0.7-1 m wall, 4 ps bins, 32 x 32 or 64 x 64 points: the capture is rescaled into the
+    model's frame (gated, rebinned, resampled) and the maps come back on its own grid, with
+    depths in the model's range scaled back."""
+    pytest.importorskip("onnxruntime")
+    from nlosnet import zoo
+    from nlosnet.infer import OnnxModel, infer_capture
+
+    model = OnnxModel(zoo.ZOO / f"{zoo.DEFAULT}.onnx")
+    cap = read_capture(REAL_DATA / name)
+    res = infer_capture(cap, model)
+    n = FILES[name][0]
+    assert res.depth.shape == res.mask.shape == (n, n) and res.finite()
+    steps = " ".join(res.metadata["fitted"])
+    assert "direct light gated" in steps and "rebinned" in steps and "scaled by" in steps
+    k = res.metadata.get("depth_scale", 1.0)
+    g = model.geometry
+    assert (res.depth >= g.z_min * k - 1e-4).all() and (res.depth <= g.z_max * k + 1e-4).all()
