@@ -142,6 +142,38 @@ JITTER_FWHM_M = 0.018  # 60 ps FWHM of path (docs/concepts.md, SPAD measurement 
 SHIFTED_TAPS = 33  # temporal_jitter: kernels up to this many bins as shifted sums
 
 
+def spad_tail(tau: torch.Tensor, delta_t: float, length: float, fraction: float,
+              dim: int = 1) -> torch.Tensor:
+    """The slow tail of a SPAD's timing response: a share ``fraction`` of every bin's counts
+    arrives later, spread as an exponential of 1/e length ``length`` (m of path) integrated
+    over the bins, from the bin itself on (causal, zero padding; counts are conserved away
+    from the window's end). ``fraction = 0`` or ``length = 0`` returns the input."""
+    if not (0 <= fraction <= 1) or not length >= 0:
+        raise ValueError(f"tail: expected length >= 0 and 0 <= fraction <= 1, got {length}, "
+                         f"{fraction}")
+    if fraction == 0 or length == 0:
+        return tau
+    n = max(1, math.ceil(8 * length / delta_t))
+    edges = torch.arange(n + 1, dtype=torch.float64) * delta_t
+    k = torch.exp(-edges[:-1] / length) - torch.exp(-edges[1:] / length)
+    k = (k / k.sum()).to(device=tau.device, dtype=tau.dtype)
+    x = tau.movedim(dim, -1)
+    shape = x.shape
+    flat = F.pad(x.reshape(-1, 1, shape[-1]), (n - 1, 0))
+    y = F.conv1d(flat, k.flip(0).view(1, 1, -1)).reshape(shape).movedim(-1, dim)
+    return (1 - fraction) * tau + fraction * y
+
+
+def timing_response(tau: torch.Tensor, delta_t: float, fwhm: float = JITTER_FWHM_M,
+                    tail_m: float = 0.0, tail_fraction: float = 0.0,
+                    dim: int = 1) -> torch.Tensor:
+    """The SPAD's timing response (``docs/concepts.md``, the SPAD model): the Gaussian
+    jitter (:func:`temporal_jitter`) then the slow tail (:func:`spad_tail`). With no tail it
+    is :func:`temporal_jitter` exactly."""
+    return spad_tail(temporal_jitter(tau, delta_t, fwhm, dim), delta_t, tail_m, tail_fraction,
+                     dim)
+
+
 def temporal_jitter(tau: torch.Tensor, delta_t: float, fwhm: float = JITTER_FWHM_M,
                     dim: int = 1) -> torch.Tensor:
     """Blur a transient along time ``dim`` by a Gaussian of ``fwhm`` (m of path).

@@ -59,6 +59,8 @@ DEFAULT_NOISE = {
     "background": [0.0, 1.0],  # total background per point / photon budget
     "dark_counts": 0.0,  # per bin
     "jitter_fwhm": 0.018,  # m of path (60 ps)
+    "tail_m": 0.0,  # 1/e length of the timing response's slow tail, m of path (0: none)
+    "tail_fraction": 0.0,  # share of the counts in that tail
 }
 DEFAULT_CONFIG = {"capture": DEFAULT_CAPTURE, "volume": DEFAULT_VOLUME,
                   "scenes": DEFAULT_SCENES, "noise": DEFAULT_NOISE}
@@ -173,6 +175,8 @@ def load_config(cfg: dict | None = None, source=None) -> dict:
         _range(n, "background", "noise.", 0.0)
         _num(n, "dark_counts", "noise.", 0)
         _num(n, "jitter_fwhm", "noise.", 0)
+        _num(n, "tail_m", "noise.", 0)
+        _num(n, "tail_fraction", "noise.", 0, 1)
     except ConfigError as exc:
         if source and not exc.source:
             raise ConfigError(str(exc), source=source) from None

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.filters import JITTER_FWHM_M, temporal_jitter
+from baselines.filters import JITTER_FWHM_M, timing_response
 from nlosnet.models.normalise import bin_sum
 from nlosnet.models.unet import apply_symmetry
 
@@ -77,6 +77,9 @@ class DatasetArrays:
         self.mask = _cat([q["mask"] for q in parts])
         self.delta_t = float(self.geometry_capture.delta_t)
         self.jitter_fwhm = float(jitter_fwhm)
+        noise = (self.metadata.get("config") or {}).get("noise") or {}
+        # the slow tail of the timing response the dataset was made with (none by default)
+        self.tail = (float(noise.get("tail_m", 0.0)), float(noise.get("tail_fraction", 0.0)))
         self._sources, start = [], 0  # (path, first sample, samples) per file
         for q in parts:
             self._sources.append((q["path"], start, len(q["depth"])))
@@ -102,7 +105,8 @@ class DatasetArrays:
                 part = h5["transient_clean"][a - s0:b - s0]
             out[a - i0:b - i0] = torch.from_numpy(np.asarray(part, dtype=np.float32))
         for i in range(len(out)):  # one transient per call: the same rounding however read
-            out[i] = temporal_jitter(out[i:i + 1], self.delta_t, self.jitter_fwhm)[0]
+            out[i] = timing_response(out[i:i + 1], self.delta_t, self.jitter_fwhm,
+                                     *self.tail)[0]
         return out.clamp_min_(0)
 
     @staticmethod
