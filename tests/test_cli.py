@@ -178,9 +178,10 @@ def _check_recon(path, png, method, shape):
     return rec
 
 
-@pytest.mark.parametrize("fmt,method", [("nlosnet", "lct"), ("ytal", "fk"),
-                                        ("zaragoza", "rsd"),
-                                        ("stanford_scene", "fbp"), ("stanford_scene", "pf")])
+@pytest.mark.parametrize("fmt,method", [  # the fast lane: our format and a gated Stanford one
+    ("nlosnet", "lct"), pytest.param("ytal", "fk", marks=pytest.mark.slow),
+    pytest.param("zaragoza", "rsd", marks=pytest.mark.slow), ("stanford_scene", "fbp"),
+    pytest.param("stanford_scene", "pf", marks=pytest.mark.slow)])
 def test_reconstruct_every_format(files, tmp_path, fmt, method, capsys):
     from nlosnet.cli import main
 

@@ -97,7 +97,7 @@ def _figure_dir(tmp_path):
 
 
 @pytest.mark.parametrize("name", sorted(FILES))
-@pytest.mark.parametrize("method", ["lct", "fk"])
+@pytest.mark.parametrize("method", ["lct", pytest.param("fk", marks=pytest.mark.slow)])
 def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
     """With no flags: direct light gated, depth range and background from the capture. The
     bright part (albedo >= 0.5 of the peak) covers under half the wall, its centroid lies in
@@ -126,7 +126,8 @@ def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
     assert (out / f"{stem}.png").stat().st_size > 20_000 and png is not None
 
 
-@pytest.mark.parametrize("name", sorted(FILES))
+@pytest.mark.parametrize("name", [n if n == "data_s_u.mat" else
+                                  pytest.param(n, marks=pytest.mark.slow) for n in sorted(FILES)])
 def test_the_shipped_model_accepts_every_real_capture(name):
     """A 0.7-1 m wall, 4 ps bins, 32 x 32 or 64 x 64 points: the capture is rescaled into the
     model's frame (gated, rebinned, resampled) and the maps come back on its own grid, with
