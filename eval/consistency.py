@@ -16,22 +16,14 @@ from __future__ import annotations
 import numpy as np
 
 DEFAULT_JITTER_FWHM_M = 0.018  # 60 ps of path, the SPAD model's default (docs/concepts.md)
-MAX_BINS = 512
 
 
 def _window(capture):
-    """The capture with its direct light gated and a long window binned to at most
-    :data:`MAX_BINS` bins (as ``nlosnet reconstruct`` prepares it)."""
-    import math
+    """The capture as ``nlosnet reconstruct`` prepares it (:func:`nlosnet.reconstruct.
+    prepare`: direct light gated, a long window binned), without its background removed."""
+    from nlosnet.reconstruct import prepare
 
-    cap = capture
-    gate = cap.metadata.get("direct_light_path_m")
-    if isinstance(gate, int | float) and gate > cap.t_start:
-        cap = cap.crop_time(path_min=float(gate))
-    if cap.n_bins > MAX_BINS:
-        f = math.ceil(cap.n_bins / MAX_BINS)
-        cap = cap.crop_bins(0, (cap.n_bins // f) * f).bin_time(f)
-    return cap
+    return prepare(capture, subtract_background=False)[0]
 
 
 def predicted_transient(capture, rec, *, jitter_fwhm: float | None = None) -> np.ndarray:
