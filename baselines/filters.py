@@ -164,6 +164,24 @@ def spad_tail(tau: torch.Tensor, delta_t: float, length: float, fraction: float,
     return (1 - fraction) * tau + fraction * y
 
 
+def retroreflective_gain(n_bins: int, delta_t: float, t_start: float = 0.0,
+                         r_ref: float = 1.0, dtype=torch.float32) -> torch.Tensor:
+    """``(T,)``: the factor that turns a confocal transient of diffuse surfaces into one of
+    retroreflective surfaces, ``(r / r_ref)^2`` with ``r`` half the path at each bin's
+    centre (``docs/concepts.md``, materials).
+
+    A confocal bin at path ``2 r`` holds only surface points at distance ``r`` from its scan
+    point: a diffuse point returns ``~ 1 / r^4`` (out and back, each spread over a
+    hemisphere), a retroreflector sends its light back towards the source, ``~ 1 / r^2``
+    (O'Toole, Lindell and Wetzstein, "Confocal non-line-of-sight imaging based on the
+    light-cone transform", Nature 2018: the radiometric factor of the LCT is ``r^4`` or
+    ``r^2``). The cosine factors are left as they are. Bins before ``r = 0`` get 0.
+    """
+    t = t_start + (torch.arange(int(n_bins), dtype=torch.float64) + 0.5) * delta_t
+    r = (t / 2).clamp_min(0)
+    return ((r / float(r_ref)) ** 2).to(dtype)
+
+
 def timing_response(tau: torch.Tensor, delta_t: float, fwhm: float = JITTER_FWHM_M,
                     tail_m: float = 0.0, tail_fraction: float = 0.0,
                     dim: int = 1) -> torch.Tensor:

@@ -76,6 +76,21 @@ class Acc:
         return 1000 * math.sqrt(sum(q[0] for q in sel) / n) if n else None
 
 
+def _cache_key(clean, gt_d, seed: int, level: str, method: str) -> str:
+    """What a classical result depends on: the clean transients and ground truth, the seed,
+    the level, the method and the source of ``baselines`` and ``nlosnet.reconstruct``."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in (clean, gt_d):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(f"{seed}|{level}|{method}".encode())
+    root = Path(__file__).resolve().parents[1]
+    for f in sorted((root / "baselines").glob("*.py")) + [root / "nlosnet" / "reconstruct.py"]:
+        h.update(f.read_bytes())
+    return h.hexdigest()[:32]
+
+
 def noisy(clean: np.ndarray, level: tuple, delta_t: float, rng) -> np.ndarray:
     """The clean transient itself (``photons=None``) or SPAD counts."""
     from data_gen.noise import spad_counts
@@ -97,6 +112,9 @@ def main() -> int:
                     metavar="LEVEL", help=f"noise levels (default all: {', '.join(LEVELS)})")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="write the table as JSON")
+    ap.add_argument("--cache", help="a folder keeping each classical method's results per "
+                    "noise level, keyed by the test data, samples, seed, level, method and "
+                    "the baselines' source: a rerun with other models reuses them")
     args = ap.parse_args()
     import h5py
     import torch
@@ -125,10 +143,20 @@ def main() -> int:
         taus = [noisy(clean[i], LEVELS[level], tmpl.delta_t, rng) for i in range(n)]
         for method in args.methods:
             acc = Acc(held)
-            for i in range(n):
-                cap = tmpl.replace(transient=taus[i])
-                r = reconstruct_capture(cap, method)
-                acc.add(r.depth, r.albedo, r.mask, gt_d[i], gt_a[i], gt_m[i], r.runtime_s)
+            key = _cache_key(clean, gt_d, args.seed, level, method) if args.cache else None
+            if key and (Path(args.cache) / f"{key}.json").exists():
+                acc.__dict__.update(json.loads((Path(args.cache) / f"{key}.json").read_text()))
+            else:
+                for i in range(n):
+                    cap = tmpl.replace(transient=taus[i])
+                    r = reconstruct_capture(cap, method)
+                    acc.add(r.depth, r.albedo, r.mask, gt_d[i], gt_a[i], gt_m[i],
+                            r.runtime_s)
+                if key:
+                    Path(args.cache).mkdir(parents=True, exist_ok=True)
+                    tmp = Path(args.cache) / f".{key}.tmp"
+                    tmp.write_text(json.dumps(acc.__dict__))
+                    tmp.replace(Path(args.cache) / f"{key}.json")
             results[(level, method)] = acc.row()
             accs[(level, method)] = acc
             print(f"  {level:12s} {method:14s} {results[(level, method)]}", file=sys.stderr,

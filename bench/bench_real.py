@@ -10,7 +10,9 @@ For each capture (``*.mat``, ``*.h5`` in ``--data``): each classical method thro
 each model through ``nlosnet infer``'s fitting (rescaled into its frame). Consistency
 (:func:`eval.consistency.consistency`) is the normalised correlation between the gated
 measurement and the transient the maps predict under the forward model: 1 is a perfect
-prediction up to a gain and an offset.
+prediction up to a gain and an offset. Shape: the capture's check of
+:mod:`eval.real_checks` on the albedo (the exit sign reads upright left to right, S and U
+are two letters, the outdoor S is an S).
 """
 
 from __future__ import annotations
@@ -30,33 +32,78 @@ def main() -> int:
     ap.add_argument("--methods", nargs="+", default=list(registry.names(iterative=False)))
     ap.add_argument("--model", action="append", default=[],
                     help="an exported .onnx (default: the shipped default)")
+    ap.add_argument("--figure", help="also draw every capture's albedo and depth, the first "
+                    "model beside the LCT and f-k, into this PNG (docs/img/real_captures.png)")
     args = ap.parse_args()
+    from eval import real_checks
     from eval.consistency import consistency
     from nlosnet import zoo
     from nlosnet.infer import OnnxModel, infer_capture
     from nlosnet.io import read_capture
     from nlosnet.reconstruct import quiet_log, reconstruct_capture
 
+    def shape(f: Path, r) -> str:
+        if f.stem not in real_checks.CHECKS:
+            return "-"
+        return "pass" if real_checks.check(f.stem, r.albedo) else "fail"
+
     files = sorted(p for p in Path(args.data).glob("*") if p.suffix in (".mat", ".h5"))
     if not files:
         print(f"no captures in {args.data}", file=sys.stderr)
         return 1
     models = [OnnxModel(p) for p in (args.model or [zoo.ZOO / f"{zoo.DEFAULT}.onnx"])]
-    print("| capture | method | consistency | mask pixels | time s |")
-    print("|---|---|---|---|---|")
+    shown: dict[str, list] = {}  # capture -> [(label, reconstruction)] for the figure
+    print("| capture | method | consistency | shape check | mask pixels | time s |")
+    print("|---|---|---|---|---|---|")
     for f in files:
         cap = read_capture(f)
         for m in args.methods:
             with quiet_log():
                 r = reconstruct_capture(cap, m)
-            c = consistency(cap, r)
-            print(f"| {f.name} | {m} | {c:.3f} | {int(r.mask.sum())}/{r.mask.size} | "
-                  f"{r.runtime_s:.3f} |", flush=True)
-        for model in models:
+            print(f"| {f.name} | {m} | {consistency(cap, r):.3f} | {shape(f, r)} | "
+                  f"{int(r.mask.sum())}/{r.mask.size} | {r.runtime_s:.3f} |", flush=True)
+            if m in ("lct", "fk"):
+                shown.setdefault(f.stem, []).append((m, r))
+        for j, model in enumerate(models):
             r = infer_capture(cap, model)
-            print(f"| {f.name} | {model.name} | {consistency(cap, r):.3f} | "
+            if j == 0:
+                shown.setdefault(f.stem, []).insert(0, (model.name.removesuffix(".onnx"), r))
+            print(f"| {f.name} | {model.name} | {consistency(cap, r):.3f} | {shape(f, r)} | "
                   f"{int(r.mask.sum())}/{r.mask.size} | {r.runtime_s:.4f} |", flush=True)
+    if args.figure:
+        print(f"figure: {figure(shown, args.figure)}", file=sys.stderr)
     return 0
+
+
+def figure(shown: dict, path) -> Path:
+    """One row per capture: albedo and depth (masked) of each reconstruction in ``shown``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from nlosnet.figures import save_figure
+
+    rows = list(shown)
+    cols = max(len(v) for v in shown.values())
+    fig, ax = plt.subplots(len(rows), 2 * cols, figsize=(2.1 * 2 * cols, 2.3 * len(rows)),
+                           squeeze=False)
+    for i, name in enumerate(rows):
+        for j, (label, r) in enumerate(shown[name]):
+            a = np.asarray(r.albedo, float)
+            ax[i, 2 * j].imshow(a / max(a.max(), 1e-12), origin="lower", cmap="gray",
+                                vmin=0, vmax=1)
+            ax[i, 2 * j].set_title(f"{label}: albedo", fontsize=8)
+            d = np.where(r.mask, r.depth, np.nan)
+            ax[i, 2 * j + 1].imshow(d, origin="lower", cmap="viridis")
+            ax[i, 2 * j + 1].set_title(f"{label}: depth", fontsize=8)
+        ax[i, 0].set_ylabel(name, fontsize=9)
+    for a in ax.flat:
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=80)
 
 
 if __name__ == "__main__":

@@ -8,10 +8,16 @@ A **scene spec** describes one hidden scene completely, so that it can be render
     objects:  list of {shape, size, position [x, y, z], rotation [yaw, pitch, roll] (deg),
               albedo, and char (letter, digit) or name (mesh)}
     clutter:  {floor: bool, back_wall: bool, albedo}; max_bounces (3 = three-bounce only)
+    material: diffuse (default) | retroreflective (confocal only; docs/concepts.md)
+
+An object's depth must lie inside the volume; across, it may overhang the volume's sides
+(a partial object) as long as its centre lies inside.
 
 A **dataset config** holds ``capture`` and ``volume`` as above plus ``scenes`` (how random
 scenes are drawn: families, held-out families, objects per scene, sizes, albedos, clutter
-probabilities) and ``noise`` (the SPAD model of docs/concepts.md). ``DEFAULT_CONFIG`` is the
+probabilities, and the opt-in widenings ``flat_probability``, ``partial_probability``,
+``layer_probability`` and ``retroreflective_probability`` of :data:`DEFAULT_SCENES`) and
+``noise`` (the SPAD model of docs/concepts.md). ``DEFAULT_CONFIG`` is the
 default configuration of docs/concepts.md.
 """
 
@@ -35,6 +41,7 @@ from data_gen.shapes import (
 from nlosnet.geometry import DEFAULT_GEOMETRY
 
 SPLITS = ("train", "val", "test")
+MATERIALS = ("diffuse", "retroreflective")
 
 _G = DEFAULT_GEOMETRY
 DEFAULT_CAPTURE = {
@@ -53,6 +60,11 @@ DEFAULT_SCENES = {
     "floor_probability": 0.0,
     "back_wall_probability": 0.0,
     "max_bounces": 3,
+    # opt-in widenings of the draw (0: off, and no random number drawn for them)
+    "flat_probability": 0.0,  # a planar object faces the wall exactly (no tilt)
+    "partial_probability": 0.0,  # an object may overhang the volume's sides (half at most)
+    "layer_probability": 0.0,  # a large panel behind the objects (an occluded background)
+    "retroreflective_probability": 0.0,  # the scene's surfaces are retroreflective
 }
 DEFAULT_NOISE = {
     "photons": [100.0, 1e5],  # per scan point; a range is drawn log-uniformly per sample
@@ -169,6 +181,9 @@ def load_config(cfg: dict | None = None, source=None) -> dict:
         _num(s, "tilt_deg", "scenes.", 0, 80)
         _num(s, "floor_probability", "scenes.", 0, 1)
         _num(s, "back_wall_probability", "scenes.", 0, 1)
+        for k in ("flat_probability", "partial_probability", "layer_probability",
+                  "retroreflective_probability"):
+            _num(s, k, "scenes.", 0, 1)
         _num(s, "max_bounces", "scenes.", 3, 8, integer=True)
         n = out["noise"]
         _range(n, "photons", "noise.", 1.0)
@@ -228,7 +243,7 @@ def check_scene(spec: dict, source=None) -> dict:
     try:
         spec = dict(spec)
         unknown = set(spec) - {"capture", "volume", "objects", "clutter", "max_bounces",
-                               "family", "seed"}
+                               "family", "seed", "material"}
         if unknown:
             raise ConfigError(f"unknown key(s) {sorted(unknown)}", field="scene")
         spec["capture"] = check_capture(_merge(DEFAULT_CAPTURE, spec.get("capture")))
@@ -237,6 +252,13 @@ def check_scene(spec: dict, source=None) -> dict:
                                  spec.get("clutter"), "clutter.")
         spec["max_bounces"] = int(_num({"m": spec.get("max_bounces", 3)}, "m", "max_bounces",
                                        3, 8, integer=True))
+        spec["material"] = spec.get("material", "diffuse")
+        if spec["material"] not in MATERIALS:
+            raise ConfigError(f"expected one of {MATERIALS}, got {spec['material']!r}",
+                              field="material")
+        if spec["material"] == "retroreflective" and spec["capture"]["kind"] != "confocal":
+            raise ConfigError("retroreflective surfaces are modelled for confocal captures "
+                              f"only, got kind {spec['capture']['kind']!r}", field="material")
         objs = spec.get("objects")
         if not isinstance(objs, list) or not objs:
             raise ConfigError("expected a non-empty list of objects", field="objects")
@@ -276,12 +298,17 @@ def check_scene(spec: dict, source=None) -> dict:
             lo, hi = v.min(0), v.max(0)
             hw = vol["half_width"]
             tol = 1e-6
+            # depth must lie in the volume; across, an object may overhang the volume's sides
+            # (a partial object: the ground truth is cast from the scan points, so it holds
+            # the part inside) as long as its centre lies inside
+            mid = (lo[:2] + hi[:2]) / 2
             if (lo[2] < vol["z_min"] - tol or hi[2] > vol["z_max"] + tol
-                    or (np.abs(lo[:2]) > hw + tol).any() or (np.abs(hi[:2]) > hw + tol).any()):
+                    or (np.abs(mid) > hw + tol).any()):
                 raise ConfigError(
                     f"object spans x [{lo[0]:.3f}, {hi[0]:.3f}], y [{lo[1]:.3f}, {hi[1]:.3f}], "
-                    f"z [{lo[2]:.3f}, {hi[2]:.3f}] m, outside the hidden volume |x|, |y| <= "
-                    f"{hw}, z in [{vol['z_min']}, {vol['z_max']}]", field=p + "position")
+                    f"z [{lo[2]:.3f}, {hi[2]:.3f}] m, outside the hidden volume (z in "
+                    f"[{vol['z_min']}, {vol['z_max']}], centre within |x|, |y| <= {hw})",
+                    field=p + "position")
         return spec
     except ConfigError as exc:
         if source and not exc.source:
@@ -312,6 +339,8 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
         if fam in ("rect", "letter", "digit", "polygon"):
             rot = [float(rng.uniform(-tilt, tilt)), float(rng.uniform(-tilt, tilt)),
                    float(rng.uniform(-0.3, 0.3))]
+            if s["flat_probability"] and rng.uniform() < s["flat_probability"]:
+                rot[:2] = [0.0, 0.0]
         elif fam == "plane":
             size = float(max(size, 0.5) * 1.5)
             rot = [float(rng.uniform(-tilt, tilt)), float(rng.uniform(-tilt, tilt)), 0.0]
@@ -345,13 +374,48 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
             room = np.array([2 * hw, 2 * hw, vol["z_max"] - vol["z_min"]]) - (hi - lo)
         base = np.array([-hw, -hw, vol["z_min"]])
         corner = base + rng.uniform(0, 1, 3) * np.maximum(room, 0)
+        if s["partial_probability"] and rng.uniform() < s["partial_probability"]:
+            # overhang a side by up to half the object's extent (its centre stays inside)
+            ext = hi - lo
+            side = rng.integers(2)
+            sign = 1.0 if rng.uniform() < 0.5 else -1.0
+            over = float(rng.uniform(0.1, 0.5)) * ext[side]
+            corner[side] = (hw - ext[side] + over) if sign > 0 else (-hw - over)
         o["position"] = (corner - lo).tolist()
         objs.append(o)
+    if s["layer_probability"] and rng.uniform() < s["layer_probability"]:
+        panel = _backing_panel(objs, vol, s, rng)
+        if panel is not None:
+            objs.append(panel)
     clutter = {"floor": bool(rng.uniform() < s["floor_probability"]),
                "back_wall": bool(rng.uniform() < s["back_wall_probability"]), "albedo": 0.5}
-    return {"capture": copy.deepcopy(cfg["capture"]), "volume": copy.deepcopy(vol),
-            "objects": objs, "clutter": clutter, "max_bounces": int(s["max_bounces"]),
-            "family": fam0}
+    out = {"capture": copy.deepcopy(cfg["capture"]), "volume": copy.deepcopy(vol),
+           "objects": objs, "clutter": clutter, "max_bounces": int(s["max_bounces"]),
+           "family": fam0}
+    if s["retroreflective_probability"] and rng.uniform() < s["retroreflective_probability"]:
+        out["material"] = "retroreflective"
+    return out
+
+
+def _backing_panel(objs: list, vol: dict, s: dict, rng: np.random.Generator) -> dict | None:
+    """A large rect behind every drawn object (the nearer surface occludes it: depth is the
+    nearer one), facing the wall within 10 degrees, 5-30 cm behind the deepest object; None
+    when the volume has no room behind them."""
+    deepest = max(float(object_mesh(o)[0][:, 2].max()) for o in objs)
+    gap = float(rng.uniform(0.05, 0.3))
+    side = float(rng.uniform(0.5, 1.0)) * 2 * vol["half_width"]
+    rot = [float(rng.uniform(-10, 10)), float(rng.uniform(-10, 10)), 0.0]
+    albedo = float(rng.uniform(*_range(s, "albedo", "scenes.")))
+    xy = rng.uniform(-0.25, 0.25, 2) * vol["half_width"]
+    panel = {"shape": "rect", "size": [side, side * float(rng.uniform(0.6, 1.0))],
+             "rotation": rot, "albedo": albedo, "position": [float(xy[0]), float(xy[1]), 0.0]}
+    v, _ = object_mesh(panel)
+    half_depth = float(v[:, 2].max() - v[:, 2].min()) / 2
+    z = deepest + gap + half_depth
+    if z + half_depth > vol["z_max"]:
+        return None
+    panel["position"][2] = z
+    return panel
 
 
 def scene_summary(spec: dict) -> dict[str, Any]:

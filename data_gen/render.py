@@ -203,11 +203,18 @@ def render(spec: dict, seed: int = 0, *, spp: int | None = None) -> dict:
             laser = None
         else:
             laser = np.array([[[*map(float, cap["laser_spot"]), 0.0]]])
+    if spec.get("material", "diffuse") == "retroreflective":
+        from baselines.filters import retroreflective_gain
+
+        g = retroreflective_gain(int(cap["n_bins"]), float(cap["delta_t"]),
+                                 float(cap["t_start"])).numpy()
+        transient = transient * g[:, None, None]
     depth, mask, albedo = ground_truth(scene, spec)
     meta = {"renderer": versions(), "spp": spp, "render_seed": int(seed),
             "laser_falloff_divided_out": kind != "single_laser",
             "max_bounces": int(spec["max_bounces"]), "discard_direct_paths": True,
-            "times": "hidden path only (device legs excluded)"}
+            "times": "hidden path only (device legs excluded)",
+            "material": spec.get("material", "diffuse")}
     return {"transient": transient.astype(np.float32), "depth": depth, "mask": mask,
             "albedo": albedo, "sensor_grid": grid, "laser_grid": laser,
             "render_s": render_s, "metadata": meta, "spec": spec}

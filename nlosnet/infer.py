@@ -200,16 +200,43 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
 
 
 def _gate_direct_light(cap):
-    """``cap`` with the bins below ``metadata['direct_light_path_m']`` set to zero (the
-    direct light a real capture records first), and the step's description."""
+    """``cap`` with its direct light gated, and the step's description.
+
+    The bins below ``metadata['direct_light_path_m']`` (the direct light a real capture
+    records first) and the decay of that light after them, up to the first run of flat bins
+    (:func:`nlosnet.reconstruct.signal_support`), are set to each scan point's background
+    per bin, measured over the flat bins after the gate. A model measures the background on
+    its earliest bins (those the hidden volume cannot produce); left at zero there, a real
+    capture's background (as large as its signal) would pass into the model unsubtracted.
+    Without enough flat bins the gated bins are set to zero.
+    """
+    from nlosnet.reconstruct import signal_support
+
     gate = cap.metadata.get("direct_light_path_m")
     if not isinstance(gate, int | float) or not gate > cap.t_start:
         return cap, []
     k = min(cap.n_bins, int(np.ceil((gate - cap.t_start) / cap.delta_t - 1e-9)))
     tr = np.array(cap.transient, copy=True)
-    tr[:k] = 0
-    return cap.replace(transient=tr), [f"direct light gated: the {k} bins below {gate:.4g} m "
-                                       f"of path set to 0"]
+    after = cap.crop_bins(k, cap.n_bins) if k < cap.n_bins else None
+    sup = signal_support(after) if after is not None else None
+    flat = sup.flat if sup is not None and sup.found else None
+    w = max(1, (cap.n_bins - k) // 128)
+    start = None
+    if flat is not None and flat.size >= max(8, (cap.n_bins - k) // 20):
+        runs = np.nonzero(np.convolve(np.diff(flat) == 1, np.ones(w), "valid") == w)[0]
+        start = int(flat[runs[0]]) if runs.size else None
+    if start is None:
+        tr[:k] = 0
+        return cap.replace(transient=tr), [f"direct light gated: the {k} bins below "
+                                           f"{gate:.4g} m of path set to 0"]
+    bg = np.asarray(after.transient)[flat].astype(np.float64).mean(0)
+    tr = tr.astype(np.float32, copy=False)  # counts may be integers; a mean is not
+    tr[:k + start] = bg.astype(np.float32)
+    end = cap.t_start + (k + start) * cap.delta_t
+    return cap.replace(transient=tr), [
+        f"direct light gated: the {k + start} bins below {end:.4g} m of path (the direct "
+        f"light to {gate:.4g} m and its decay) set to each point's "
+        f"background, {bg.mean():.3g} counts per bin on average over {flat.size} flat bins"]
 
 
 def _check_depths(cap, g, s: float, src) -> None:

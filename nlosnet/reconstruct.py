@@ -122,6 +122,10 @@ class Support:
         Whether any bin holds signal above the background; ``False`` for a capture with no
         time structure (all zeros, or the same count in every bin), whose support is then
         the whole window.
+    flat : numpy.ndarray or None
+        Every flat bin (within 3 standard deviations of the level), inside the support as
+        well: the quiet bins between the decay of gated direct light and the first hidden
+        return are among them.
     """
 
     k0: int
@@ -129,6 +133,7 @@ class Support:
     background: np.ndarray | None
     level: float
     found: bool = True
+    flat: np.ndarray | None = None
 
 
 def signal_support(capture: Capture, sigmas: float = 6.0, rel: float = 0.01) -> Support:
@@ -154,12 +159,12 @@ def signal_support(capture: Capture, sigmas: float = 6.0, rel: float = 0.01) -> 
     if above.size == 0:
         return Support(0, t, None, level, found=False)
     k0, k1 = max(0, int(above[0]) - 2 * w), min(t, int(above[-1]) + 1 + 2 * w)
-    flat = np.nonzero(hs <= level + 3 * sd + 1e-9 * max(level, 1.0))[0]
-    flat = flat[(flat < k0) | (flat >= k1)]
+    every = np.nonzero(hs <= level + 3 * sd + 1e-9 * max(level, 1.0))[0]
+    flat = every[(every < k0) | (every >= k1)]
     bg = None
     if flat.size >= max(8, t // 20):
         bg = tr[flat].astype(np.float64).mean(0)
-    return Support(k0, k1, bg, level)
+    return Support(k0, k1, bg, level, flat=every)
 
 
 def timing_margin(capture: Capture) -> float:

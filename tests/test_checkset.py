@@ -22,6 +22,12 @@ def test_every_scene_is_valid_at_the_default_geometry_and_states_its_depth():
     shapes = {o["shape"] for s in scenes for o in s["objects"]}
     assert {"rect", "letter", "digit", "sphere", "cube", "cylinder"} <= shapes
     assert any(s.get("clutter", {}).get("back_wall") for s in scenes)
+    from data_gen.config import object_mesh  # partial objects: overhanging the volume's sides
+
+    hw = DEFAULT_GEOMETRY.wall_size / 2
+    partial = [s["name"] for s in scenes if any(
+        (np.abs(object_mesh(o)[0][:, :2]) > hw + 1e-6).any() for o in s["objects"])]
+    assert len(partial) >= 2, partial
 
 
 def test_a_scene_outside_the_volume_or_with_unknown_keys_is_refused(tmp_path):

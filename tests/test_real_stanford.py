@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from scipy import ndimage
 
+from eval.real_checks import check, exit_sign_reads
 from nlosnet.io import detect_format, read_capture
 
 from conftest import REAL_DATA
@@ -40,39 +40,14 @@ def _exit_sign_image():
     return vol.max(0)  # (H, W) image order: rows along +y, columns along +x
 
 
-def _reads_upright_left_to_right(img: np.ndarray) -> tuple[bool, bool]:
-    """Features of the exit sign: "EXIT" above a right-pointing arrow.
-
-    For an image whose rows run along +y (up) and columns along +x (right), returns
-    (the arrow lies below the sign's centre, the arrow points right). "Points right" means
-    both: its thickest part (the head) lies in its right half, and its right end tapers (the
-    tip is narrower than the blunt tail).
-    """
-    a = ndimage.gaussian_filter(img, 1.0)
-    sign = ndimage.binary_fill_holes(a > 0.4 * a.max())
-    inner = ndimage.binary_erosion(sign, iterations=6)
-    dark = inner & (a < 0.7 * np.median(a[inner]))
-    lab, n = ndimage.label(dark)
-    sizes = ndimage.sum(dark, lab, range(1, n + 1))
-    arrow = lab == 1 + int(np.argmax(sizes))
-    ys, xs = np.nonzero(arrow)
-    sy = np.nonzero(sign)[0]
-    below = ys.mean() < (sy.min() + sy.max()) / 2
-    th = arrow.sum(0)[xs.min():xs.max() + 1].astype(float)
-    half = len(th) // 2
-    head_right = th[half:].max() > th[:half].max()
-    tip_right = th[-3:].mean() < th[:3].mean()
-    return bool(below), bool(head_right and tip_right)
-
-
 @pytest.mark.slow
-def test_exit_sign_reads_upright_left_to_right(tmp_path):
+def test_exit_signexit_sign_reads(tmp_path):
     img = _exit_sign_image()
-    assert _reads_upright_left_to_right(img) == (True, True)
+    assert exit_sign_reads(img) == (True, True)
     # the check is not blind: mirrored or upside-down mappings fail it
-    assert _reads_upright_left_to_right(img[::-1]) == (False, True)
-    assert _reads_upright_left_to_right(img[:, ::-1]) == (True, False)
-    assert _reads_upright_left_to_right(img[::-1, ::-1]) == (False, False)
+    assert exit_sign_reads(img[::-1]) == (False, True)
+    assert exit_sign_reads(img[:, ::-1]) == (True, False)
+    assert exit_sign_reads(img[::-1, ::-1]) == (False, False)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -101,7 +76,8 @@ def _figure_dir(tmp_path):
 def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
     """With no flags: direct light gated, depth range and background from the capture. The
     bright part (albedo >= 0.5 of the peak) covers under half the wall, its centroid lies in
-    the middle 60 % of the wall, and its depth lies well inside the depth range."""
+    the middle 60 % of the wall, and its depth lies well inside the depth range. The LCT's
+    albedo passes the capture's shape check (eval.real_checks)."""
     from nlosnet.figures import reconstruction_figure
     from nlosnet.reconstruct import reconstruct_capture
 
@@ -117,6 +93,8 @@ def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
     z0, z1 = float(res.z[0]), float(res.z[-1])
     depth = float(np.median(res.depth[bright]))
     assert z0 + 0.1 * (z1 - z0) < depth < z1 - 0.1 * (z1 - z0), (depth, z0, z1)
+    if method == "lct":
+        assert check(name.removesuffix(".mat"), res.albedo)
     out = _figure_dir(tmp_path)
     stem = f"{name.removesuffix('.mat')}_{method}"
     res.write(out / f"{stem}.h5", with_volume=False)

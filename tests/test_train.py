@@ -1018,3 +1018,79 @@ def test_training_noise_draws_the_data_gen_spad_model():
         assert np.all(np.abs(mean - lam) < tol)
         assert np.all(np.abs(var - lam) < 6 * np.sqrt(2 * lam ** 2 / n) + tol)
     assert np.all(np.abs(ours.mean(0) - theirs.mean(0)) < 5 * np.sqrt(2 * lam / n) + 1e-6)
+
+
+def test_fine_tuning_starts_from_the_given_weights_and_refuses_another_model(data,
+                                                                             tmp_path):
+    from train.config import TrainConfigError
+    from train.loop import init_weights, train
+
+    cfg = _physics_cfg(data)
+    cfg["optim"]["epochs"] = 1
+    train(cfg, tmp_path / "first", progress=False)
+    ck = tmp_path / "first" / "last.pt"
+    start = torch.load(ck, weights_only=True)["model"]
+    model = build_model("physics", GEOM, **FIXED)
+    tuned = {**cfg, "model": {**cfg["model"], "init": str(ck)}}
+    sha = init_weights(model, tuned, GEOM)
+    assert len(sha) == 64
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, start[k], rtol=0, atol=0, msg=k)
+    best = train(tuned, tmp_path / "tuned", progress=False)
+    assert np.isfinite(best["val_depth_rmse_m"])
+    rec = json.loads((tmp_path / "tuned" / "last.json").read_text())
+    assert rec["init"]["sha256"] == sha
+    other = {**tuned, "model": {**tuned["model"],
+                                "options": {**tuned["model"]["options"], "base": 4}}}
+    with pytest.raises(TrainConfigError, match="'model.init'.*options"):
+        init_weights(build_model("physics", GEOM, **other["model"]["options"]), other, GEOM)
+    with pytest.raises(TrainConfigError, match="'model.init'.*no such checkpoint"):
+        from train.config import check
+
+        check({**cfg, "model": {**cfg["model"], "init": str(tmp_path / "none.pt")}})
+
+
+def test_sensor_augment_makes_retroreflective_and_tailed_samples_reproducibly(data):
+    from baselines.filters import retroreflective_gain, spad_tail
+    from train.config import TrainConfigError, check
+    from train.data import DatasetArrays, SensorAugment
+
+    clean = DatasetArrays(data[0]).clean[:8]
+    off = SensorAugment({}, GEOM.delta_t, 0.0, GEOM.n_bins)
+    assert not off.active and off(clean, torch.Generator().manual_seed(0)) is clean
+    retro = SensorAugment({"retroreflective": 1.0}, GEOM.delta_t, 0.0, GEOM.n_bins)
+    out = retro(clean, torch.Generator().manual_seed(0))
+    g = retroreflective_gain(GEOM.n_bins, GEOM.delta_t).view(1, -1, 1, 1)
+    torch.testing.assert_close(out, clean * g)
+    half = SensorAugment({"retroreflective": 0.5}, GEOM.delta_t, 0.0, GEOM.n_bins)
+    a = half(clean, torch.Generator().manual_seed(3))
+    changed = [not torch.equal(a[i], clean[i]) for i in range(8)]
+    assert 0 < sum(changed) < 8  # some samples, not all
+    torch.testing.assert_close(a, half(clean, torch.Generator().manual_seed(3)))
+    tail = SensorAugment({"tail_m": [0.06, 0.06], "tail_fraction": [0.3, 0.3]},
+                         GEOM.delta_t, 0.0, GEOM.n_bins)
+    torch.testing.assert_close(tail(clean, torch.Generator()),
+                               spad_tail(clean, GEOM.delta_t, 0.06, 0.3))
+    cfg = _physics_cfg(data)
+    for over, key in (({"tail_m": [0.1, 0.05], "tail_fraction": [0, 0.1]}, "tail_m"),
+                      ({"retroreflective": 2.0}, "retroreflective"),
+                      ({"tail_m": [0.05, 0.1]}, "tail_fraction")):
+        with pytest.raises(TrainConfigError, match=f"'data.{key}'"):
+            check({**cfg, "data": {**cfg["data"], **over}})
+
+
+def test_the_cache_draws_the_sensor_variations_and_changes_the_inputs(data):
+    from train.data import DatasetArrays, PreparedCache, SensorAugment
+
+    d = DatasetArrays(data[0])
+    model = build_model("physics", GEOM, **FIXED).eval()
+    plain = PreparedCache(d, model.prepare, 1, [1e3, 1e3], [0.0, 0.0], seed=0)
+    aug = SensorAugment({"retroreflective": 1.0, "tail_m": [0.05, 0.1],
+                         "tail_fraction": [0.2, 0.4]}, GEOM.delta_t, 0.0, GEOM.n_bins)
+    varied = PreparedCache(d, model.prepare, 1, [1e3, 1e3], [0.0, 0.0], seed=0, augment=aug)
+    again = PreparedCache(d, model.prepare, 1, [1e3, 1e3], [0.0, 0.0], seed=0, augment=aug)
+    assert not torch.equal(plain.inputs, varied.inputs)
+    assert torch.equal(varied.inputs, again.inputs)
+    off = PreparedCache(d, model.prepare, 1, [1e3, 1e3], [0.0, 0.0], seed=0,
+                        augment=SensorAugment({}, GEOM.delta_t, 0.0, GEOM.n_bins))
+    assert torch.equal(plain.inputs, off.inputs)  # inactive: the same draws exactly

@@ -2,14 +2,21 @@
 
 Keys::
 
-    model:  family (unet | physics | unrolled), options (passed to the model)
+    model:  family (unet | physics | unrolled), options (passed to the model), init (null,
+            or a checkpoint to start from: fine-tuning; its family and options must be
+            these, ``views`` aside; a resumed run continues from its own checkpoint instead)
     data:   train, val (a dataset file, or a list of files of one geometry), photons
             ([min, max] per scan point, drawn log-uniformly per sample and epoch from the
             clean transient; null: use the stored noisy one),
             background ([min, max], fraction of the budget), flips (random wall-axis flips),
             transpose (random x <-> y swaps of a square scan), cache (0, or K: draw K
             photon-budget realisations per scene once and cache the model's parameter-free
-            front end, :class:`train.data.PreparedCache`; unet, or physics with features: 0)
+            front end, :class:`train.data.PreparedCache`; unet, or physics with features: 0),
+            tail_m and tail_fraction (null, or [min, max]: a slow tail of the SPAD's timing
+            response drawn per sample, uniformly, on top of the dataset's own;
+            :func:`baselines.filters.spad_tail`), retroreflective (the share of samples
+            turned into retroreflective captures, confocal only;
+            :func:`baselines.filters.retroreflective_gain`)
     optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min,
             fit_budget (with a time budget: after the first epoch, shorten the cosine
             schedule to the epochs that fit the rest of the budget at that epoch's pace, so
@@ -33,9 +40,10 @@ import copy
 from pathlib import Path
 
 DEFAULT = {
-    "model": {"family": "unet", "options": {}},
+    "model": {"family": "unet", "options": {}, "init": None},
     "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
-             "flips": True, "transpose": False, "cache": 0},
+             "flips": True, "transpose": False, "cache": 0, "tail_m": None,
+             "tail_fraction": None, "retroreflective": 0.0},
     "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
               "time_budget_min": None, "fit_budget": False,
               "channels_last": False},
@@ -143,6 +151,23 @@ def check(cfg: dict) -> None:
     if isinstance(c, bool) or not isinstance(c, int) or c < 0:
         raise TrainConfigError(f"config key 'data.cache': expected a whole number of "
                                f"realisations >= 0, got {c!r}")
+    for k, lo, hi in (("tail_m", 0.0, 1.0), ("tail_fraction", 0.0, 1.0)):
+        v = cfg["data"].get(k)
+        if v is not None and (not isinstance(v, (list, tuple)) or len(v) != 2
+                              or not all(isinstance(x, (int, float)) for x in v)
+                              or not lo <= v[0] <= v[1] <= hi):
+            raise TrainConfigError(f"config key 'data.{k}': expected null or [min, max] "
+                                   f"within [{lo}, {hi}], got {v!r}")
+    if (cfg["data"].get("tail_m") is None) != (cfg["data"].get("tail_fraction") is None):
+        raise TrainConfigError("config keys 'data.tail_m', 'data.tail_fraction': give both "
+                               "or neither")
+    r = cfg["data"].get("retroreflective", 0.0)
+    if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 <= r <= 1:
+        raise TrainConfigError(f"config key 'data.retroreflective': expected a share in "
+                               f"[0, 1], got {r!r}")
+    init = cfg["model"].get("init")
+    if init is not None and not Path(str(init)).is_file():
+        raise TrainConfigError(f"config key 'model.init': {init}: no such checkpoint")
     ph = cfg["data"]["photons"]
     if ph is not None and (not isinstance(ph, (list, tuple)) or len(ph) != 2
                            or not 0 < ph[0] <= ph[1]):

@@ -16,6 +16,10 @@
   per scene and flips/transposes the prepared inputs, which the symmetric scan makes the
   same as flipping the transient. A step is then only the learned layers: on a CPU the
   Poisson draws and the LCT were two thirds of it.
+- Sensor and material variations (``data.tail_m`` / ``data.tail_fraction``,
+  ``data.retroreflective``; :class:`SensorAugment`): before the photon draws, a sample may
+  get a slow timing tail and may be turned into a retroreflective capture, so that a model
+  trained on simulated diffuse scenes meets what real SPAD captures hold.
 
 All randomness comes from ``(seed, epoch, batch)``, so a resumed run draws exactly what an
 uninterrupted one would.
@@ -30,7 +34,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.filters import JITTER_FWHM_M, timing_response
+from baselines.filters import (
+    JITTER_FWHM_M,
+    retroreflective_gain,
+    spad_tail,
+    timing_response,
+)
 from nlosnet.models.normalise import bin_sum
 from nlosnet.models.unet import apply_symmetry
 
@@ -111,7 +120,7 @@ class DatasetArrays:
 
     @staticmethod
     def _per_point_of(clean: torch.Tensor) -> torch.Tensor:
-        return clean.flatten(2).sum(1).mean(1).clamp_min(1e-30)
+        return per_point_counts(clean)
 
     def clean_range(self, i0: int, i1: int) -> tuple[torch.Tensor, torch.Tensor]:
         """``(clean[i0:i1], per_point[i0:i1])``: from memory when ``clean`` was loaded, else
@@ -232,6 +241,55 @@ def spad_resample(jittered: torch.Tensor, per_point: torch.Tensor, photons, back
     return _poisson(lam, item_gens, threads)
 
 
+class SensorAugment:
+    """Per-sample variations of the sensor and the surfaces, applied to jitter-blurred clean
+    transients ``(B, T, H, W)`` before the photon draws.
+
+    With probability ``data.retroreflective`` a sample's transient is multiplied by
+    :func:`baselines.filters.retroreflective_gain` (its surfaces made retroreflective,
+    confocal captures); with ``data.tail_m`` and ``data.tail_fraction`` (``[min, max]``
+    each) every sample gets a slow tail of the timing response
+    (:func:`baselines.filters.spad_tail`) of a length and share drawn uniformly. Three
+    uniform draws per sample from ``gen``, whatever is enabled. Inactive (``active`` False,
+    the input returned as is) when neither is asked for.
+    """
+
+    def __init__(self, data_cfg: dict, delta_t: float, t_start: float, n_bins: int,
+                 kind: str = "confocal"):
+        self.tail_m = data_cfg.get("tail_m")
+        self.tail_fraction = data_cfg.get("tail_fraction")
+        self.retro = float(data_cfg.get("retroreflective") or 0.0)
+        if self.retro and kind != "confocal":
+            raise ValueError(f"data.retroreflective: modelled for confocal captures only, "
+                             f"the training data are {kind}")
+        self.delta_t = float(delta_t)
+        self.gain = retroreflective_gain(n_bins, delta_t, t_start) if self.retro else None
+
+    @property
+    def active(self) -> bool:
+        return self.tail_m is not None or self.retro > 0
+
+    def __call__(self, clean: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        if not self.active:
+            return clean
+        out = clean.clone()
+        u = torch.rand(len(out), 3, generator=gen, dtype=torch.float64)
+        for i in range(len(out)):
+            if self.retro and u[i, 0] < self.retro:
+                out[i] *= self.gain.to(out.dtype).view(-1, *([1] * (out.ndim - 2)))
+            if self.tail_m is not None:
+                (a, b), (c, d) = self.tail_m, self.tail_fraction
+                out[i] = spad_tail(out[i:i + 1], self.delta_t, a + (b - a) * float(u[i, 1]),
+                                   c + (d - c) * float(u[i, 2]))[0]
+        return out
+
+
+def per_point_counts(clean: torch.Tensor) -> torch.Tensor:
+    """``(B,)``: the mean over scan points of each sample's summed transient (what
+    :func:`spad_resample` scales to the photon budget)."""
+    return clean.flatten(2).sum(1).mean(1).clamp_min(1e-30)
+
+
 class PreparedCache:
     """``K`` photon-budget realisations of every scene of ``data``, through ``prepare``.
 
@@ -257,7 +315,7 @@ class PreparedCache:
 
     def __init__(self, data: DatasetArrays, prepare, k: int, photons, background,
                  seed: int = 0, threads: int = 1, progress: bool = False, rank: int = 0,
-                 world: int = 1, binning: int = 1):
+                 world: int = 1, binning: int = 1, augment: SensorAugment | None = None):
         import time
 
         from tqdm import tqdm
@@ -287,11 +345,14 @@ class PreparedCache:
         with torch.no_grad():
             for j in sorted(owned):  # each chunk's clean transients read once
                 i0, i1 = j * c, min(n, (j + 1) * c)
-                clean, per_point = data.clean_range(i0, i1)
-                clean = bin_sum(clean, b)  # the mean counts per point are the same
+                full, per_point = data.clean_range(i0, i1)
+                clean = bin_sum(full, b)  # the mean counts per point are the same
                 for r in owned[j]:
                     gen = _generator(seed, 7, r, j)
                     item_gens = [_generator(seed, 7, r, j, q) for q in range(i1 - i0)]
+                    if augment is not None and augment.active:  # at full resolution
+                        varied = augment(full, _generator(seed, 8, r, j))
+                        clean, per_point = bin_sum(varied, b), per_point_counts(varied)
                     tau = spad_resample(clean, per_point, photons, background, gen,
                                         item_gens, threads)
                     self.inputs[r, i0:i1] = prepare(tau).to(torch.float16)
@@ -344,7 +405,8 @@ def _apply_symmetry(xs, dims: list[int], swap: bool):
 
 
 def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: int = 0,
-            world: int = 1, cache: PreparedCache | None = None):
+            world: int = 1, cache: PreparedCache | None = None,
+            augment: SensorAugment | None = None):
     """Yield ``(tau, depth, albedo, mask)`` batches for one epoch (this rank's share).
 
     With a training ``cache``, the first entry is instead the prepared inputs of one cached
@@ -374,7 +436,11 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
         else:
             if train and photons is not None and data.clean is not None:
                 item_gens = [_generator(seed, epoch, j, 3, k) for k in range(len(idx))]
-                tau = spad_resample(data.clean[idx], data.per_point[idx], photons,
+                clean, per_point = data.clean[idx], data.per_point[idx]
+                if augment is not None and augment.active:
+                    clean = augment(clean, _generator(seed, epoch, j, 5))
+                    per_point = per_point_counts(clean)
+                tau = spad_resample(clean, per_point, photons,
                                     cfg["data"]["background"], gen, item_gens, threads)
             elif data.noisy is None:
                 raise ValueError(f"{data.path}: the stored counts were not loaded "

@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from train.data import DatasetArrays, PreparedCache, batches
+from train.data import DatasetArrays, PreparedCache, SensorAugment, batches
 
 log = logging.getLogger(__name__)
 RUN_FILES = ("config.yaml", "metrics.csv", "best.pt", "last.pt", "best.json", "last.json")
@@ -176,7 +176,15 @@ def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool, rank: in
     fb = int(getattr(model, "front_binning", 1))  # counts drawn for bin sums where it can
     return PreparedCache(data, model.prepare_binned if fb > 1 else model.prepare, k,
                          cfg["data"]["photons"], cfg["data"]["background"], int(cfg["seed"]),
-                         threads, progress, rank=rank, world=world, binning=fb)
+                         threads, progress, rank=rank, world=world, binning=fb,
+                         augment=sensor_augment(data, cfg))
+
+
+def sensor_augment(data: DatasetArrays, cfg: dict) -> SensorAugment:
+    """The training data's :class:`train.data.SensorAugment` (``data.tail_*``,
+    ``data.retroreflective``) on its capture geometry."""
+    cap = data.geometry_capture
+    return SensorAugment(cfg["data"], cap.delta_t, cap.t_start, cap.n_bins, cap.kind)
 
 
 def map_metrics(pred: torch.Tensor, depth, albedo, mask) -> dict:
@@ -379,6 +387,44 @@ def _build_run(cfg: dict, geom) -> _Run:
     return _Run(model, opt, sched, epochs)
 
 
+def init_weights(model: torch.nn.Module, cfg: dict, geom) -> str:
+    """Fine-tuning: load ``model.init`` (a training checkpoint or a shipped ``.pt``, read
+    with ``weights_only=True``) into ``model``; its family, options (``views`` aside: an
+    inference setting) and geometry must be the run's. Returns the file's SHA-256, which
+    the run records."""
+    import hashlib
+
+    from train.config import TrainConfigError
+
+    path = Path(cfg["model"]["init"])
+    ck = torch.load(path, weights_only=True, map_location="cpu")
+    try:
+        their = json.loads(ck["config"])["model"]
+        their_geom = json.loads(ck["geometry"])
+        state = ck["model"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TrainConfigError(f"config key 'model.init': {path}: not a checkpoint "
+                               f"(missing {exc})") from None
+    mine = cfg["model"]
+
+    def opts(o):
+        return {k: v for k, v in (o.get("options") or {}).items() if k != "views"}
+
+    if their["family"] != mine["family"] or opts(their) != opts(mine):
+        raise TrainConfigError(f"config key 'model.init': {path} is a {their['family']} "
+                               f"model with options {opts(their)}; this run builds "
+                               f"{mine['family']} with {opts(mine)}")
+    mine_geom = geom.to_dict()
+    if set(their_geom) != set(mine_geom) or any(
+            not (math.isclose(a, mine_geom[k], rel_tol=1e-9, abs_tol=1e-12)
+                 if isinstance(a, float) else a == mine_geom[k])
+            for k, a in their_geom.items()):
+        raise TrainConfigError(f"config key 'model.init': {path} was trained at geometry "
+                               f"{their_geom}, the training data are {geom.to_dict()}")
+    model.load_state_dict(state)
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def _resume(run: _Run, out: Path, cfg: dict) -> None:
     """Step 2: continue from ``out/last.pt`` (weights, optimiser, schedule, counters, rows;
     the horizon ``fit_budget`` chose after epoch 1)."""
@@ -417,8 +463,9 @@ def _train_epoch(run: _Run, net, head, tr_data, cfg: dict, ep: int, cache, *, ra
                file=sys.stderr, disable=not progress or rank != 0, dynamic_ncols=True)
     nhwc = bool(cfg["optim"].get("channels_last"))
     total, count = 0.0, 0
+    augment = None if cache is not None else sensor_augment(tr_data, cfg)
     for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world,
-                                cache=cache):
+                                cache=cache, augment=augment):
         if nhwc:  # batches are (B, C, H, W)
             tau = tau.contiguous(memory_format=torch.channels_last)
         pred = net(tau)
@@ -495,6 +542,10 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True,
         out.mkdir(parents=True, exist_ok=True)
     geom = geometry_of(tr_data)
     run = _build_run(cfg, geom)
+    init_sha = None
+    if cfg["model"].get("init"):  # a resumed run then overwrites these with its own
+        init_sha = init_weights(run.model, cfg, geom)
+        log.info("model.init: starting from %s", cfg["model"]["init"])
     if mode == "resume":
         _resume(run, out, cfg)
     head = _slab_head(run.model, cfg)
@@ -512,7 +563,9 @@ def train(cfg: dict, out, *, resume: bool = False, progress: bool = True,
               "options": cfg["model"].get("options", {}), "seed": seed,
               "datasets": {k: {"path": cfg["data"][k], "n": len(d)} for k, d in
                            (("train", tr_data), ("val", va_data))},
-              "world_size": world, "torch": torch.__version__}
+              "world_size": world, "torch": torch.__version__,
+              **({"init": {"path": str(cfg["model"]["init"]), "sha256": init_sha}}
+                 if init_sha else {})}
     state = run.state
     while state["epoch"] < run.epochs:
         ep = state["epoch"] + 1

@@ -74,3 +74,10 @@ scenes:
     depth: "a plane at 0.60 m with a wall behind the hidden volume"
     objects: [{shape: rect, size: 0.35, position: [0.0, 0.0, 0.60], albedo: 0.8}]
     clutter: {back_wall: true, albedo: 0.5}
+  - name: partial_plane
+    depth: "a fronto-parallel plane at 0.60 m, a third of it beyond the wall's left edge"
+    objects: [{shape: rect, size: 0.36, position: [-0.44, 0.05, 0.60], albedo: 0.8}]
+  - name: partial_cube
+    depth: "a 0.3 m cube at 0.80 m, turned 20 degrees, cut by the top of the volume"
+    objects: [{shape: cube, size: 0.3, position: [0.05, 0.42, 0.80], rotation: [20, 0, 0],
+               albedo: 0.8}]
