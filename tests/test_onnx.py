@@ -146,6 +146,23 @@ def test_a_model_averaging_views_exports_with_parity(tmp_path, family, views):
         assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
 
 
+def test_a_local_soft_argmax_exports_with_parity(tmp_path):
+    """``depth_window``: the argmax and the window around it are in the graph."""
+    model = _checkpoint(tmp_path / "w.pt", "physics",
+                        options={**TINY["physics"], "depth_window": 1})
+    proc = _run_cli("export", tmp_path / "w.pt", "--out", tmp_path / "w.onnx")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    sess = ort.InferenceSession(str(tmp_path / "w.onnx"), providers=["CPUExecutionProvider"])
+    x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(2)]))
+    with torch.no_grad():
+        ref = model(x).numpy()
+        model.head.window = 0
+        assert not np.allclose(model(x).numpy()[:, 0], ref[:, 0], atol=1e-5)  # it matters
+    got = sess.run(None, {"transient": x.numpy()})
+    for i in range(3):
+        assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
+
+
 @pytest.mark.parametrize("residual", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path, residual):
     """``counts_binning``: the sums are taken inside the graph, which matches torch (also

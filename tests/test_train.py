@@ -279,6 +279,32 @@ def test_depth_norms_and_a_soft_argmax_head():
     assert head(torch.zeros(1, 8, 1, 1))[0, 0].item() == pytest.approx(0.6, abs=1e-6)
 
 
+def test_a_local_soft_argmax_ignores_far_probability_mass():
+    """``window``: a surface with 2 % of the softmax mass spread ten slabs behind it
+    comes back at the surface, where the mean over all slabs is pulled deep (the bias of a
+    soft argmax on fronto-parallel planes); the window still interpolates between its
+    neighbouring slabs, and the gradient reaches the logits inside the window only."""
+    from nlosnet.models.unet import MapsHead
+
+    full = MapsHead(0.3, 1.2, depth_bins=45)  # 2-cm slabs, centres 0.31, 0.33, ...
+    local = MapsHead(0.3, 1.2, depth_bins=45, window=2)
+    raw = torch.full((1, 47, 1, 1), -30.0)
+    raw[0, 27] = 0.0  # the surface: slab 27 at 0.85 m
+    raw[0, 28] = 0.0  # half the weight on 0.87 m: the depth lies between them
+    raw[0, 37:42] = torch.log(torch.tensor(0.02 / 0.98 * 2 / 5))  # 2 % at 1.05-1.13 m
+    raw = raw.requires_grad_(True)
+    d_full, d_local = full(raw)[0, 0, 0, 0], local(raw)[0, 0, 0, 0]
+    assert d_local.item() == pytest.approx(0.86, abs=1e-6)
+    assert d_full.item() - 0.86 > 4e-3  # 2 % of the mass ~0.23 m behind: +4.7 mm
+    d_local.backward()
+    g = raw.grad[0, :45, 0, 0]
+    assert g[37:42].abs().max() == 0 and g[27].abs() > 0
+    with pytest.raises(ValueError, match="depth_window"):
+        MapsHead(0.3, 1.2, depth_bins=45, window=-1)
+    with pytest.raises(ValueError, match="depth_window"):
+        MapsHead(0.3, 1.2, depth_bins=0, window=2)
+
+
 def test_photon_resampling_does_not_depend_on_the_thread_count(data):
     from train.data import DatasetArrays, batches
 

@@ -408,7 +408,8 @@ def init_weights(model: torch.nn.Module, cfg: dict, geom) -> str:
     mine = cfg["model"]
 
     def opts(o):
-        return {k: v for k, v in (o.get("options") or {}).items() if k != "views"}
+        return {k: v for k, v in (o.get("options") or {}).items()
+                if k not in ("views", "depth_window")}
 
     if their["family"] != mine["family"] or opts(their) != opts(mine):
         raise TrainConfigError(f"config key 'model.init': {path} is a {their['family']} "

@@ -17,23 +17,30 @@ from pathlib import Path
 
 import torch
 
-from nlosnet.models.unet import VIEWS, check_views
+from nlosnet.models.unet import VIEWS, check_views, check_window
 from train.loop import _atomic_bytes, save_torch
 
 ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 
 def ship(run, name: str, reproduce: str, test_table: str | None = None,
-         onnx: bool = False, views: int | None = None) -> Path:
+         onnx: bool = False, views: int | None = None,
+         depth_window: int | None = None) -> Path:
     """``views``: ship the model averaging its maps over that many symmetries of the scan
-    (``model.options.views``, set in the shipped config; the weights are the run's). The
-    card's ``config`` is the shipped one and ``trained.options`` the run's own."""
+    (``model.options.views``, set in the shipped config; the weights are the run's);
+    ``depth_window``: likewise the slabs of its local soft argmax (0: the mean over all;
+    :class:`~nlosnet.models.unet.MapsHead`), chosen on validation. The card's ``config`` is
+    the shipped one and ``trained.options`` the run's own."""
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
-    if views is not None:
+    if views is not None or depth_window is not None:
         cfg = json.loads(ck["config"])
-        cfg["model"].setdefault("options", {})["views"] = check_views(views)
+        opts = cfg["model"].setdefault("options", {})
+        if views is not None:
+            opts["views"] = check_views(views)
+        if depth_window is not None:
+            opts["depth_window"] = check_window(depth_window, 1)  # the build checks slabs
         slim["config"] = json.dumps(cfg)
     ZOO.mkdir(parents=True, exist_ok=True)
     save_torch(ZOO / f"{name}.pt", slim)
@@ -86,9 +93,13 @@ def main() -> int:
     ap.add_argument("--views", type=int, choices=VIEWS,
                     help="average the maps over this many symmetries of the scan at "
                          "inference (model.options.views; default: the run's)")
+    ap.add_argument("--depth-window", type=int,
+                    help="slabs either side of the most likely one in the depth's soft "
+                         "argmax (model.options.depth_window; 0: all; default: the run's)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
-    print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx, views=args.views))
+    print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx, views=args.views,
+               depth_window=args.depth_window))
     return 0
 
 

@@ -99,7 +99,8 @@ class LCTNet(nn.Module):
     brightness, the LCT volumes of ``features`` learned feature channels of the log counts
     (each scaled to a unit maximum), and the transient's per-point features. Depth is a soft
     argmax over the LCT's depth planes (:class:`~nlosnet.models.unet.MapsHead` with
-    ``depth_bins = planes``), and with ``evidence`` each plane's logit also gets the LCT
+    ``depth_bins = planes``; ``depth_window = w`` keeps the ``w`` planes either side of the
+    most likely one), and with ``evidence`` each plane's logit also gets the LCT
     profile at that plane times a learned gain (starting at ``gain``): the model starts from
     the classical answer (a soft LCT peak) and learns where to depart from it.
 
@@ -118,7 +119,8 @@ class LCTNet(nn.Module):
     def __init__(self, geometry: CaptureGeometry, features: int = 1, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
-                 counts_binning: int = 1, residual: bool = False, views: int = 1):
+                 counts_binning: int = 1, residual: bool = False, views: int = 1,
+                 depth_window: int = 0):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
         self.views = check_views(views)
@@ -135,7 +137,8 @@ class LCTNet(nn.Module):
         self.embed = TemporalFeatures(features) if self.features else None
         self.lct = _binned_lct(geometry, self.binning, planes, snr=snr)
         self.encode = TemporalEncoder(geometry.n_bins // fb, base * 2)
-        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
+        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes,
+                             window=depth_window)
         self.net = UNet2D((features + 1) * planes + 1 + base * 2, self.head.channels, base,
                           levels, norm, residual)
         self.ev_log = evidence_gain(planes, gain) if evidence else None
@@ -209,8 +212,8 @@ class UnrolledLCT(nn.Module):
     time), ``eta_k`` learned (initially 1) and ``R_k`` a two-layer convolution over depth
     planes as channels; then a 2-D U-Net on the final volume's per-point profiles and log
     brightness and the transient's per-point features, with depth a soft argmax over the
-    planes (and, with ``evidence``, the profiles added to the plane logits with learned
-    gains, as in :class:`LCTNet`).
+    planes (local with ``depth_window``, and, with ``evidence``, the profiles added to the
+    plane logits with learned gains, as in :class:`LCTNet`).
     ``forward(tau (B, T, H, W)) -> (B, 3, H, W)``. ``views``: in eval mode, the U-Net's maps
     averaged over that many symmetries of the scan (as in :class:`LCTNet`).
     """
@@ -219,7 +222,8 @@ class UnrolledLCT(nn.Module):
 
     def __init__(self, geometry: CaptureGeometry, iterations: int = 3, planes: int = 32,
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
-                 evidence: bool = True, gain: float = 5.0, views: int = 1):
+                 evidence: bool = True, gain: float = 5.0, views: int = 1,
+                 depth_window: int = 0):
         super().__init__()
         self.geometry = geometry
         self.views = check_views(views)
@@ -237,7 +241,8 @@ class UnrolledLCT(nn.Module):
             nn.init.zeros_(r[2].weight)
             nn.init.zeros_(r[2].bias)
         self.encode = TemporalEncoder(geometry.n_bins, base * 2)
-        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes)
+        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins=planes,
+                             window=depth_window)
         self.net = UNet2D(planes + 1 + base * 2, self.head.channels, base, levels)
         self.ev_log = evidence_gain(planes, gain) if evidence else None
 

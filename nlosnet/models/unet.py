@@ -102,14 +102,20 @@ class MapsHead(nn.Module):
     ``depth_bins = K`` (``D = K``): ``K`` logits over equal depth slabs; depth is the
     softmax-weighted mean of the slab centres (a soft argmax, as in Kendall et al., ICCV 2017,
     for stereo), which can switch sharply between neighbouring pixels at a depth edge.
-    Channel order: depth channel(s), albedo, mask. With ``keep_logits`` set (training with
-    ``loss.depth_ce``) the last slab logits ``(B, K, H, W)`` stay in ``logits``.
+    ``window = w > 0`` makes the mean local: only the slabs within ``w`` of each pixel's most
+    likely slab count (the sub-bin refinement of a winner-take-all estimate). The full mean
+    is pulled towards the range's middle and towards far modes by whatever probability the
+    softmax leaves on distant slabs: 2 % of the mass ten slabs behind a surface moves it by
+    4 mm (docs/concepts.md, depth from a model). Channel order: depth channel(s), albedo,
+    mask. With ``keep_logits`` set (training with ``loss.depth_ce``) the last slab logits
+    ``(B, K, H, W)`` stay in ``logits``.
     """
 
-    def __init__(self, z_min: float, z_max: float, depth_bins: int = 0):
+    def __init__(self, z_min: float, z_max: float, depth_bins: int = 0, window: int = 0):
         super().__init__()
         self.z_min, self.z_max = float(z_min), float(z_max)
         self.depth_bins = int(depth_bins)
+        self.window = check_window(window, self.depth_bins)
         self.keep_logits = False  # training with a loss on the depth distribution sets it
         self.logits: torch.Tensor | None = None
         if self.depth_bins:  # the slab centres are the LCT models' depth planes
@@ -118,6 +124,8 @@ class MapsHead(nn.Module):
             k = self.depth_bins
             zc = plane_centres((self.z_min, self.z_max), k)
             self.register_buffer("z", zc.view(1, k, 1, 1).float(), persistent=False)
+            idx = torch.arange(k, dtype=torch.float32).view(1, k, 1, 1)
+            self.register_buffer("slab", idx, persistent=False)
 
     @property
     def channels(self) -> int:
@@ -130,11 +138,24 @@ class MapsHead(nn.Module):
             if self.keep_logits:
                 self.logits = logit
             e = torch.exp(logit - logit.amax(1, keepdim=True))
+            if self.window:  # the most likely slab has e = 1: the sum stays >= 1
+                best = logit.argmax(1, keepdim=True).to(e.dtype)
+                e = e * ((self.slab - best).abs() <= self.window).to(e.dtype)
             depth = (e * self.z).sum(1, keepdim=True) / e.sum(1, keepdim=True)
         else:
             depth = self.z_min + (self.z_max - self.z_min) * sigmoid(raw[:, 0:1])
         albedo = sigmoid(raw[:, d:d + 1])
         return torch.cat([depth, albedo, raw[:, d + 1:d + 2]], 1)
+
+
+def check_window(window, depth_bins: int) -> int:
+    """``window`` (slabs either side of the most likely one) as an int, or a ValueError."""
+    if isinstance(window, bool) or not isinstance(window, int) or window < 0:
+        raise ValueError(f"depth_window: expected an integer >= 0 (slabs either side of "
+                         f"the most likely one; 0 = the mean over all), got {window!r}")
+    if window and not depth_bins:
+        raise ValueError("depth_window: needs depth slabs (depth_bins or planes > 0)")
+    return window
 
 
 # The symmetries of a square scan as (axes to flip, swap the axes after), in an order whose
@@ -296,7 +317,8 @@ class TransientUNet(nn.Module):
 
     Options: ``encoder`` (see :class:`TemporalEncoder`); ``falloff`` adds the transient
     weighted by ``(t / t_max)^4`` as a second input (far returns as bright as near ones);
-    ``depth_bins = K`` makes depth a soft argmax over ``K`` slabs (:class:`MapsHead`), and
+    ``depth_bins = K`` makes depth a soft argmax over ``K`` slabs (:class:`MapsHead`; with
+    ``depth_window = w`` over the ``w`` slabs either side of the most likely one), and
     ``evidence`` adds to each slab's logit, with a learned gain per slab (starting at
     ``gain``), the point's normalised counts at the slab's own round-trip time ``2 z / c``
     scaled to a unit peak over the slabs (the direct return of a surface parallel to the
@@ -311,7 +333,7 @@ class TransientUNet(nn.Module):
     def __init__(self, geometry: CaptureGeometry, base: int = 16, levels: int = 3,
                  encoder: str = "linear", width: int = 8, falloff: bool = False,
                  depth_bins: int = 0, evidence: bool = False, gain: float = 5.0,
-                 views: int = 1):
+                 views: int = 1, depth_window: int = 0):
         super().__init__()
         if evidence and not depth_bins:
             raise ValueError("evidence: needs depth_bins > 0")
@@ -326,7 +348,7 @@ class TransientUNet(nn.Module):
         self.squeeze = TemporalEncoder(t, base * 2, encoder, width)
         if encoder == "linear":  # the bare Sequential: parameter names of older checkpoints
             self.squeeze = self.squeeze.net
-        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins)
+        self.head = MapsHead(geometry.z_min, geometry.z_max, depth_bins, depth_window)
         self.net = UNet2D(base * 2, self.head.channels, base, levels)
         self.evidence = bool(evidence)
         self.k_bg = early_bins(geometry)
