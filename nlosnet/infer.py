@@ -196,7 +196,40 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
                                f"frame: {where}{other.message}", file=exact.file,
                                field=exact.field) from None
     fit.steps[:0] = gated
+    beyond = _signal_past_window(cap, geometry, 1.0 / fit.depth_scale)
+    if beyond > BEYOND_WARN:
+        msg = (f"WARNING: {100 * beyond:.0f} % of the signal above background arrives after "
+               f"this model's time window ends (path {_window_end(geometry):.3g} m scaled, "
+               f"{_window_end(geometry) * fit.depth_scale:.3g} m in the capture): surfaces "
+               f"that far are not reconstructed; nlosnet reconstruct CAPTURE --method lct "
+               f"covers them")
+        log.warning("%s: %s", source or cap.source, msg.removeprefix("WARNING: "))
+        fit.steps.append(msg)
     return fit
+
+
+BEYOND_WARN = 0.10  # share of the signal past the model's window that gets a warning
+
+
+def _window_end(g) -> float:
+    return g.t_start + g.n_bins * g.delta_t
+
+
+def _signal_past_window(cap, g, s: float) -> float:
+    """The share of ``cap``'s (gated) counts above background, summed over scan points,
+    in bins whose path scaled by ``s`` lies past the model's time window: returns the model
+    never sees (on the Stanford captures: 26 % for the S-U, whose U lies at 1.5 m once
+    scaled, 33 % for the outdoor S, 4 % for the exit sign)."""
+    from nlosnet.reconstruct import signal_support
+
+    sup = signal_support(cap)
+    if not sup.found:
+        return 0.0
+    h = np.asarray(cap.transient).reshape(cap.n_bins, -1).sum(1, dtype=np.float64)
+    excess = np.clip(h - sup.level, 0.0, None)
+    path = (cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t) * s
+    total = float(excess.sum())
+    return float(excess[path >= _window_end(g)].sum()) / total if total > 0 else 0.0
 
 
 def _gate_direct_light(cap):

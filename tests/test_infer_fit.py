@@ -106,3 +106,19 @@ def test_a_non_confocal_capture_gets_the_exact_error_only():
     with pytest.raises(CaptureError, match="this model takes confocal captures") as exc:
         fit_capture(single, G)
     assert "rescaled" not in str(exc.value)
+
+
+def test_signal_past_the_models_window_is_reported():
+    """A capture whose returns run past the model's time window once scaled is served, with
+    a warning among the fitting steps naming the share of the signal it loses; one whose
+    returns all lie inside gets none."""
+    def with_return(k):
+        cap = _capture(n_bins=192, dt=0.02)  # 3.84 m of path; the model's window: 2.56 m
+        tr = np.array(cap.transient)
+        tr[k:k + 4] += 400.0  # a strong return over 4 bins at path k * 0.02 m
+        return cap.replace(transient=tr)
+
+    inside = fit_capture(with_return(40), G)  # path 0.8 m
+    assert not any("WARNING" in s for s in inside.steps)
+    past = fit_capture(with_return(150), G)  # path 3.0 m: cropped away by the fit
+    assert any("WARNING" in s and "not reconstructed" in s for s in past.steps), past.steps
