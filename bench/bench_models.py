@@ -216,8 +216,9 @@ def main() -> int:
     scenes = None
     if checkset:
         scenes = [e["name"] for e in checkset[:n]]
-        for k, level in enumerate(args.levels):  # scenes at the first level, bias at all
-            _per_scene_tables(scenes, level, accs, scene_rows=k == 0)
+        _scene_rows(scenes, args.levels[0], accs)  # scene by scene at the first level
+        for level in args.levels:  # the bias on planes at every level
+            _plane_bias(scenes, level, accs)
     if args.json:
         rows = [{"noise": k[0], "method": k[1], **v} for k, v in results.items()]
         if scenes:
@@ -235,31 +236,16 @@ def _scene_rmse(q) -> float:
     return 1000 * math.sqrt(q[0] / q[1]) if q[1] else float("nan")
 
 
-def _per_scene_tables(scenes: list[str], level: str, accs: dict,
-                      scene_rows: bool = True) -> None:
-    """The check set at one noise level: (``scene_rows``) the depth RMSE (mm) of every
-    method scene by scene and their mean over scenes, and the signed depth bias on the
-    fronto-parallel planes (mean of estimate - truth on the true mask, mm; positive: too
-    deep)."""
+def _methods(level: str, accs: dict) -> tuple[list[str], int]:
+    """The methods benched at ``level`` and the width of a column that fits their names."""
     methods = [m for (lv, m) in accs if lv == level]
-    w = max(12, *(len(m) for m in methods))
-    if scene_rows:
-        _scene_rows(scenes, level, accs, methods, w)
-    planes = [i for i, name in enumerate(scenes) if name.startswith("plane_")
-              and name[6:].replace(".", "", 1).isdigit()]
-    if planes:
-        print()
-        print(f"## Check set: depth bias on fronto-parallel planes ({level}), mm "
-              f"(estimate - truth; positive: too deep)")
-        print()
-        print("| plane | " + " | ".join(f"{m:>{w}s}" for m in methods) + " |")
-        print("|---|" + "|".join("-" * (w + 2) for _ in methods) + "|")
-        for i in planes:
-            print(f"| {scenes[i]} | " + " | ".join(
-                f"{1000 * accs[(level, m)].bias[i]:{w}.1f}" for m in methods) + " |")
+    return methods, max(12, *(len(m) for m in methods))
 
 
-def _scene_rows(scenes, level, accs, methods, w) -> None:
+def _scene_rows(scenes: list[str], level: str, accs: dict) -> None:
+    """The check set scene by scene at one noise level: the depth RMSE (mm) of every
+    method and their mean over scenes."""
+    methods, w = _methods(level, accs)
     print()
     print(f"## Check set, scene by scene ({level}): depth RMSE mm")
     print()
@@ -270,6 +256,25 @@ def _scene_rows(scenes, level, accs, methods, w) -> None:
         print(f"| {name} | " + " | ".join(f"{per[m][i]:{w}.1f}" for m in methods) + " |")
     print("| **mean over scenes** | " + " | ".join(
         f"{float(np.nanmean(per[m])):{w}.1f}" for m in methods) + " |")
+
+
+def _plane_bias(scenes: list[str], level: str, accs: dict) -> None:
+    """The signed depth bias on the check set's fronto-parallel planes at one noise level
+    (mean of estimate - truth on the true mask, mm; positive: too deep)."""
+    planes = [i for i, name in enumerate(scenes) if name.startswith("plane_")
+              and name[6:].replace(".", "", 1).isdigit()]
+    if not planes:
+        return
+    methods, w = _methods(level, accs)
+    print()
+    print(f"## Check set: depth bias on fronto-parallel planes ({level}), mm "
+          f"(estimate - truth; positive: too deep)")
+    print()
+    print("| plane | " + " | ".join(f"{m:>{w}s}" for m in methods) + " |")
+    print("|---|" + "|".join("-" * (w + 2) for _ in methods) + "|")
+    for i in planes:
+        print(f"| {scenes[i]} | " + " | ".join(
+            f"{1000 * accs[(level, m)].bias[i]:{w}.1f}" for m in methods) + " |")
 
 
 if __name__ == "__main__":

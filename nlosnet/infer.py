@@ -212,6 +212,7 @@ BEYOND_WARN = 0.10  # share of the signal past the model's window that gets a wa
 
 
 def _window_end(g) -> float:
+    """The path (m) at which the geometry's time window ends."""
     return g.t_start + g.n_bins * g.delta_t
 
 
@@ -306,7 +307,7 @@ def fit_exact(cap, geometry, source=None) -> Fitted:
     if k is None:
         raise CaptureError(f"bin width {cap.delta_t:g} m; this model takes {g.delta_t:g} m or "
                            f"an integer fraction of it", file=src, field="delta_t")
-    t_end = g.t_start + g.n_bins * g.delta_t
+    t_end = _window_end(g)
     eps = 1e-6 * max(1.0, abs(t_end))
     if cap.t_start > g.t_start + eps or cap.t_end < t_end - eps:
         raise CaptureError(f"time window [{cap.t_start:.4g}, {cap.t_end:.4g}) m of path; this "

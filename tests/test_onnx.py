@@ -126,41 +126,46 @@ def test_export_matches_torch_in_onnxruntime(exported, family):
             assert _rel_diff(ref[:, i], got[i]) <= PARITY, (what, name)
 
 
+def _export_with_parity(pt, model, x):
+    """Export the checkpoint ``pt`` through the CLI and check onnxruntime's maps on ``x``
+    against ``model``'s (computed first); returns the sidecar."""
+    onnx = pt.with_suffix(".onnx")
+    proc = _run_cli("export", pt, "--out", onnx)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with torch.no_grad():
+        ref = model(x).numpy()
+    sess = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {"transient": x.numpy()})
+    for i in range(3):
+        assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
+    return json.loads(onnx.with_name(onnx.name + ".json").read_text())
+
+
 @pytest.mark.parametrize("family,views", [
     ("physics", 2), pytest.param("physics", 8, marks=pytest.mark.slow),
     pytest.param("unet", 4, marks=pytest.mark.slow)])
 def test_a_model_averaging_views_exports_with_parity(tmp_path, family, views):
     """``views``: the turned copies, their batch and the turning back are in the graph."""
     model = _checkpoint(tmp_path / "v.pt", family, options={**TINY[family], "views": views})
-    proc = _run_cli("export", tmp_path / "v.pt", "--out", tmp_path / "v.onnx")
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    sess = ort.InferenceSession(str(tmp_path / "v.onnx"), providers=["CPUExecutionProvider"])
     x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(3)]))
+    _export_with_parity(tmp_path / "v.pt", model, x)
     with torch.no_grad():
-        ref = model(x).numpy()
         one = build_model(family, GEOM, **TINY[family]).eval()
         one.load_state_dict(model.state_dict())
-        assert not np.allclose(one(x).numpy()[:, 2], ref[:, 2], atol=1e-4)  # views matter
-    got = sess.run(None, {"transient": x.numpy()})
-    for i in range(3):
-        assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
+        assert not np.allclose(one(x).numpy()[:, 2], model(x).numpy()[:, 2],
+                               atol=1e-4)  # views matter
 
 
 def test_a_local_soft_argmax_exports_with_parity(tmp_path):
     """``depth_window``: the argmax and the window around it are in the graph."""
     model = _checkpoint(tmp_path / "w.pt", "physics",
                         options={**TINY["physics"], "depth_window": 1})
-    proc = _run_cli("export", tmp_path / "w.pt", "--out", tmp_path / "w.onnx")
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    sess = ort.InferenceSession(str(tmp_path / "w.onnx"), providers=["CPUExecutionProvider"])
     x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(2)]))
+    _export_with_parity(tmp_path / "w.pt", model, x)
     with torch.no_grad():
         ref = model(x).numpy()
         model.head.window = 0
         assert not np.allclose(model(x).numpy()[:, 0], ref[:, 0], atol=1e-5)  # it matters
-    got = sess.run(None, {"transient": x.numpy()})
-    for i in range(3):
-        assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
 
 
 @pytest.mark.parametrize("residual", [False, pytest.param(True, marks=pytest.mark.slow)])
@@ -171,19 +176,11 @@ def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path, residual)
     model = _checkpoint(tmp_path / "cb.pt", "physics",
                         options={**TINY["physics"], "counts_binning": 2,
                                  "residual": residual})
-    proc = _run_cli("export", tmp_path / "cb.pt", "--out", tmp_path / "cb.onnx")
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    side = json.loads((tmp_path / "cb.onnx.json").read_text())
+    x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(2)]))
+    side = _export_with_parity(tmp_path / "cb.pt", model, x)
     assert side["normalisation"]["inside_graph"][0] == "counts summed over each 2 " \
         "consecutive bins"
     assert side["normalisation"]["background_bins"] == 18
-    sess = ort.InferenceSession(str(tmp_path / "cb.onnx"), providers=["CPUExecutionProvider"])
-    x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(2)]))
-    with torch.no_grad():
-        ref = model(x).numpy()
-    got = sess.run(None, {"transient": x.numpy()})
-    for i in range(3):
-        assert _rel_diff(ref[:, i], got[i]) <= PARITY, i
 
 
 @pytest.mark.parametrize("depth_bins", [0, 6])
