@@ -180,16 +180,26 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
 
     First exactly (:func:`fit_exact`: crops, integer bin and block sums). A confocal capture
     that cannot be fitted exactly is rescaled into the model's frame instead
-    (:func:`fit_rescaled`); anything else is refused with the error of the exact fit.
+    (:func:`fit_rescaled`); anything else is refused with the error of the exact fit. A
+    confocal capture that does not state its hidden volume and whose signal runs deeper
+    than the model's depths at its wall's scale is shrunk to fit them, its scan padded
+    inside the model's wall (:func:`signal_scale`; ``docs/concepts.md``, "Signal past a
+    model's window").
     """
     cap, gated = _gate_direct_light(cap)
+    cap, falloff = _to_diffuse(cap)
+    gated += falloff
+    shrink = signal_scale(cap, geometry)
     try:
+        if shrink is not None:
+            raise CaptureError("the signal runs deeper than the model's depths",
+                               field="transient")
         fit = fit_exact(cap, geometry, source)
     except CaptureError as exact:
         if cap.kind != "confocal" or geometry.kind != "confocal":
             raise
         try:
-            fit = fit_rescaled(cap, geometry, source)
+            fit = fit_rescaled(cap, geometry, source, scale=shrink)
         except CaptureError as other:
             where = f"field '{other.field}': " if other.field != exact.field else ""
             raise CaptureError(f"{exact.message}; nor can it be rescaled into the model's "
@@ -216,21 +226,88 @@ def _window_end(g) -> float:
     return g.t_start + g.n_bins * g.delta_t
 
 
-def _signal_past_window(cap, g, s: float) -> float:
-    """The share of ``cap``'s (gated) counts above background, summed over scan points,
-    in bins whose path scaled by ``s`` lies past the model's time window: returns the model
-    never sees (on the Stanford captures: 26 % for the S-U, whose U lies at 1.5 m once
-    scaled, 33 % for the outdoor S, 4 % for the exit sign)."""
+def _excess_by_path(cap):
+    """``(path, excess)``: each bin's path (m, bin centres) and its counts above the
+    background, summed over scan points (:func:`nlosnet.reconstruct.signal_support`), or
+    ``None`` where no signal is found."""
     from nlosnet.reconstruct import signal_support
 
     sup = signal_support(cap)
     if not sup.found:
-        return 0.0
+        return None
     h = np.asarray(cap.transient).reshape(cap.n_bins, -1).sum(1, dtype=np.float64)
     excess = np.clip(h - sup.level, 0.0, None)
-    path = (cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t) * s
-    total = float(excess.sum())
-    return float(excess[path >= _window_end(g)].sum()) / total if total > 0 else 0.0
+    if not excess.sum() > 0:
+        return None
+    return cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t, excess
+
+
+def _signal_past_window(cap, g, s: float) -> float:
+    """The share of ``cap``'s (gated) counts above background, summed over scan points,
+    in bins whose path scaled by ``s`` lies past the model's time window: returns the model
+    never sees."""
+    pe = _excess_by_path(cap)
+    if pe is None:
+        return 0.0
+    path, excess = pe
+    return float(excess[path * s >= _window_end(g)].sum() / excess.sum())
+
+
+SIGNAL_QUANTILE = 0.95  # the share of the signal a shrunk capture brings inside 2 z_max
+
+
+def signal_path(cap, q: float = SIGNAL_QUANTILE) -> float | None:
+    """The path (m) by which a share ``q`` of ``cap``'s counts above background (summed
+    over scan points) has arrived; ``None`` where no signal is found."""
+    pe = _excess_by_path(cap)
+    if pe is None:
+        return None
+    path, excess = pe
+    c = np.cumsum(excess) / excess.sum()
+    return float(path[min(int(np.searchsorted(c, q)), path.size - 1)])
+
+
+def _wall_side(cap) -> float | None:
+    """The side (m) of ``cap``'s regular square scan (``n`` pixel pitches), else ``None``."""
+    grid = np.asarray(cap.sensor_grid_xyz, np.float64)
+    h, w = grid.shape[:2]
+    if h != w or h < 2:
+        return None
+    dx = grid[0, 1, 0] - grid[0, 0, 0]
+    dy = grid[1, 0, 1] - grid[0, 0, 1]
+    want = grid[0, 0, :2] + np.stack(np.meshgrid(np.arange(w) * dx, np.arange(h) * dy,
+                                                 indexing="xy"), -1)
+    if not (dx > 0 and abs(dx - dy) <= 1e-6 * dx
+            and np.abs(grid[..., :2] - want).max() <= 1e-3 * dx
+            and np.abs(grid[..., 2]).max() <= 1e-3 * dx):
+        return None
+    return float(w * dx)
+
+
+def signal_scale(cap, g) -> float | None:
+    """The scale that brings a confocal capture's signal inside a model's depths, where the
+    wall's scale would lose a share of it, else ``None``.
+
+    Only for a capture that does not state its hidden volume (``volume_bounds``: one that
+    does is checked against the model's range instead), and only where, at the wall's
+    scale ``model wall / capture wall``, more than ``BEYOND_WARN`` of its counts above
+    background would arrive after the model's time window: then ``2 z_max / p``, with
+    ``p`` the path by which 95 % of them have arrived (:func:`signal_path`). ``2 z_max`` is
+    the straight-ahead return of the model's deepest depth; 99 % of the default training
+    draw's scenes have their 95 % path inside it. A shrunk scan is padded with empty
+    points, which costs accuracy, so it is the fallback (``docs/concepts.md``, "Signal past
+    a model's window").
+    """
+    if cap.kind != "confocal" or g.kind != "confocal" or cap.volume_bounds is not None:
+        return None
+    side = _wall_side(cap)
+    if side is None or _signal_past_window(cap, g, g.wall_size / side) <= BEYOND_WARN:
+        return None
+    p = signal_path(cap)
+    if p is None or p <= 0:
+        return None
+    s = 2.0 * g.z_max / p
+    return s if s < (g.wall_size / side) * (1 - 1e-3) else None
 
 
 def _gate_direct_light(cap):
@@ -271,6 +348,40 @@ def _gate_direct_light(cap):
         f"direct light gated: the {k + start} bins below {end:.4g} m of path (the direct "
         f"light to {gate:.4g} m and its decay) set to each point's "
         f"background, {bg.mean():.3g} counts per bin on average over {flat.size} flat bins"]
+
+
+def _to_diffuse(cap):
+    """A retroreflective capture (``metadata['radiometry']``) brought to the diffuse
+    fall-off models are trained on, and the step's description.
+
+    A confocal bin at path ``2 r`` holds the surface points at distance ``r``: diffuse
+    ones return ``~ 1 / r^4``, retroreflective ones ``~ 1 / r^2`` (``docs/concepts.md``,
+    materials). Each point's counts above its background (the mean over the flat bins of
+    :func:`nlosnet.reconstruct.signal_support`) are divided by ``(r / r_ref)^2``, ``r_ref``
+    half the median path of the signal, so counts near the signal keep their size (``r``
+    held at its value where the signal starts, so the bins before it are not amplified;
+    the result clipped at 0); the background stays flat, as a model measures it. Other
+    captures, or ones without flat bins, are returned as they are.
+    """
+    from nlosnet.reconstruct import signal_support
+
+    if cap.metadata.get("radiometry") != "retroreflective" or cap.kind != "confocal":
+        return cap, []
+    sup = signal_support(cap)
+    pm = signal_path(cap, 0.5)
+    if not sup.found or sup.background is None or pm is None or pm <= 0:
+        return cap, []
+    path = cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t
+    r = np.clip(path, max(path[sup.k0], 1e-6), None) / 2  # no gain before the signal
+    gain = (r / (pm / 2)) ** 2
+    bg = sup.background.astype(np.float64)
+    tr = np.clip(bg + (np.asarray(cap.transient, np.float64) - bg) / gain[:, None, None], 0,
+                 None)
+    md = {**cap.metadata, "radiometry": "diffuse"}
+    return cap.replace(transient=tr.astype(np.float32), metadata=md), [
+        f"retroreflective fall-off (1/r^2) brought to the diffuse one (1/r^4) the model "
+        f"was trained on: each point's counts above its background divided by "
+        f"(r / {pm / 2:.3g} m)^2, r half the path; albedo in the capture's radiometry"]
 
 
 def _check_depths(cap, g, s: float, src) -> None:
@@ -347,20 +458,25 @@ def overlap_matrix(src_edges: np.ndarray, dst_edges: np.ndarray) -> np.ndarray:
     return np.clip(hi - lo, 0.0, None) / width
 
 
-def fit_rescaled(cap, geometry, source=None) -> Fitted:
+def fit_rescaled(cap, geometry, source=None, scale: float | None = None) -> Fitted:
     """Bring a confocal capture of another wall size, scan density, bin width or time offset
     to ``geometry`` (``docs/concepts.md``, "Defaults"):
 
     1. **scale**: a confocal transient is the same scene scaled when wall, path and depth
        scale together, so the capture's frame is scaled by ``s = model wall / capture
        wall`` (its regular grid's side, ``n`` pixel pitches) and the model's depths are
-       divided by ``s`` on the way back; ``s`` must lie in [0.5, 2];
+       divided by ``s`` on the way back; ``s`` must lie in [0.5, 2]. With ``scale``
+       (:func:`signal_scale`: a signal deeper than the model's depths at that scale) the
+       capture is shrunk further, to ``scale`` rounded down to a whole number of the
+       model's pixels (at least half its wall, and ``s >= 0.5``), and its scan is padded
+       with empty points around it, centred in the model's wall;
     2. (the direct light is gated before, by :func:`fit_capture`);
     3. **time**: count-conserving fractional rebinning onto the model's bins (each capture
        bin's counts split over the model bins it overlaps); a capture bin, once scaled, may
        not be wider than the model's;
     4. **space**: count-conserving area resampling of the scan grid onto the model's
-       ``n x n`` pixels; the maps come back by nearest pixel.
+       ``n x n`` pixels (or the ``k x k`` of them the shrunk scan covers); the maps come
+       back by nearest pixel.
 
     A capture that records hidden-volume depths outside the model's range (scaled) is
     refused.
@@ -372,23 +488,30 @@ def fit_rescaled(cap, geometry, source=None) -> Fitted:
     if h != w or h < 2:
         raise CaptureError(f"a {h}x{w} scan; this model takes square scans of 2 points or "
                            f"more per side", file=src, field="sensor_grid_xyz")
-    dx = grid[0, 1, 0] - grid[0, 0, 0]
-    dy = grid[1, 0, 1] - grid[0, 0, 1]
-    want = grid[0, 0, :2] + np.stack(np.meshgrid(np.arange(w) * dx, np.arange(h) * dy,
-                                                 indexing="xy"), -1)
-    if not (dx > 0 and abs(dx - dy) <= 1e-6 * dx
-            and np.abs(grid[..., :2] - want).max() <= 1e-3 * dx
-            and np.abs(grid[..., 2]).max() <= 1e-3 * dx):
+    side = _wall_side(cap)
+    if side is None:
         raise CaptureError("the scan is not a regular square grid on the wall plane; resample "
                            "it or use nlosnet reconstruct", file=src, field="sensor_grid_xyz")
-    side = w * dx
     s = g.wall_size / side
     if not (0.5 <= s <= 2.0):
         raise CaptureError(f"a {side:.3g} m wall region; this model ({g.wall_size:g} m) serves "
                            f"walls of {g.wall_size / 2:g}-{2 * g.wall_size:g} m; use nlosnet "
                            f"reconstruct", file=src, field="sensor_grid_xyz")
-    steps = [f"scaled by {s:.4g} into the model's frame (wall {side:.3g} m -> "
-             f"{g.wall_size:g} m; depths scaled back)"]
+    n = g.n_points
+    k, steps = n, [f"scaled by {s:.4g} into the model's frame (wall {side:.3g} m -> "
+                   f"{g.wall_size:g} m; depths scaled back)"]
+    if scale is not None and scale < s:
+        pitch = g.wall_size / n
+        k = int(np.floor(max(scale, 0.5) * side / pitch + 1e-6))
+        k = min(n, max(k, -(-n // 2), int(np.ceil(0.5 * side / pitch - 1e-6))))
+        if k < n:
+            s = k * pitch / side
+            steps = [f"scaled by {s:.4g} into the model's frame (wall {side:.3g} m -> "
+                     f"{s * side:.3g} m, {k}x{k} of the model's {n}x{n} points, the scan "
+                     f"padded with empty points around it; depths scaled back): "
+                     f"{100 * SIGNAL_QUANTILE:.0f} % of the signal above background "
+                     f"arrives by {signal_path(cap):.3g} m of path, and the model's depths "
+                     f"end at {g.z_max:g} m ({2 * g.z_max:g} m of path straight ahead)"]
     _check_depths(cap, g, s, src)
     dt, t0 = cap.delta_t * s, cap.t_start * s
     if dt > g.delta_t * (1 + 1e-6):
@@ -411,15 +534,16 @@ def fit_rescaled(cap, geometry, source=None) -> Fitted:
     tr = np.tensordot(wt[:, live], tr[live], axes=(1, 0))  # (T_m, H, W)
     steps.append(f"{cap.n_bins} bins of {cap.delta_t:g} m rebinned (count-conserving) into "
                  f"{g.n_bins} of {g.delta_t:g} m")
-    n = g.n_points
-    if h != n:
-        edges_c = np.arange(h + 1) / h
+    o = (n - k) // 2  # the first model pixel the (shrunk) scan covers
+    if h != n or k != n:
+        edges_c = (o + np.arange(h + 1) * k / h) / n
         edges_m = np.arange(n + 1) / n
         ws = overlap_matrix(edges_c, edges_m)  # (n, h)
-        tr = np.einsum("ih,thw,jw->tij", ws, tr, ws)
-        steps.append(f"{h}x{w} scan points resampled (count-conserving) onto {n}x{n}; maps "
-                     f"back by nearest pixel")
-    idx = np.minimum(((np.arange(h) + 0.5) * n / h).astype(int), n - 1)
+        tr = ws @ tr @ ws.T  # (T, n, n); two matrix products, not an unoptimised einsum
+        if h != k:
+            steps.append(f"{h}x{w} scan points resampled (count-conserving) onto {k}x{k}; "
+                         f"maps back by nearest pixel")
+    idx = o + np.minimum(((np.arange(h) + 0.5) * k / h).astype(int), k - 1)
     return Fitted(np.ascontiguousarray(tr, dtype=np.float32), 1, steps, idx, idx.copy(),
                   1.0 / s)
 

@@ -108,17 +108,95 @@ def test_a_non_confocal_capture_gets_the_exact_error_only():
     assert "rescaled" not in str(exc.value)
 
 
-def test_signal_past_the_models_window_is_reported():
-    """A capture whose returns run past the model's time window once scaled is served, with
-    a warning among the fitting steps naming the share of the signal it loses; one whose
-    returns all lie inside gets none."""
-    def with_return(k):
-        cap = _capture(n_bins=192, dt=0.02)  # 3.84 m of path; the model's window: 2.56 m
-        tr = np.array(cap.transient)
-        tr[k:k + 4] += 400.0  # a strong return over 4 bins at path k * 0.02 m
-        return cap.replace(transient=tr)
+def _with_return(k, n_bins=192, **kw):
+    """A 1 m, 8 x 8 capture of 2 cm bins with a strong return over 4 bins at path
+    ``k * 0.02`` m (the model's window: 2.56 m)."""
+    cap = _capture(n_bins=n_bins, dt=0.02, **kw)
+    tr = np.array(cap.transient)
+    tr[k:k + 4] += 400.0
+    return cap.replace(transient=tr)
 
-    inside = fit_capture(with_return(40), G)  # path 0.8 m
+
+def test_signal_past_the_models_window_is_reported():
+    """A capture whose returns run past the model's time window is served, with a warning
+    among the fitting steps naming the share of the signal it loses; one whose returns all
+    lie inside gets none. With its hidden volume stated (inside the model's range) it is
+    not shrunk: the late returns are clutter behind it."""
+    inside = fit_capture(_with_return(40), G)  # path 0.8 m
     assert not any("WARNING" in s for s in inside.steps)
-    past = fit_capture(with_return(150), G)  # path 3.0 m: cropped away by the fit
+    vb = np.array([[-0.5, -0.5, 0.3], [0.5, 0.5, 1.2]])
+    past = fit_capture(_with_return(150, volume_bounds=vb), G)  # path 3.0 m: cropped away
+    assert past.depth_scale == 1.0
     assert any("WARNING" in s and "not reconstructed" in s for s in past.steps), past.steps
+    # deeper than even the smallest scale (0.5, half the model's wall) can bring inside
+    far = fit_capture(_with_return(300, n_bins=384), G)  # path 6.0 m
+    assert far.depth_scale == pytest.approx(2.0) and any("WARNING" in s for s in far.steps)
+
+
+def test_a_signal_deeper_than_the_models_depths_is_shrunk_into_them():
+    """A capture without a stated volume whose returns lie past the model's window at the
+    wall's scale is scaled down to bring 95 % of its signal inside ``2 z_max`` (rounded down
+    to whole model pixels), its scan padded with empty points around the model's centre."""
+    fit = fit_capture(_with_return(150), G)  # path 3.0 m: s = 2.4 / 3.0 -> 6 of 8 pixels
+    assert fit.depth_scale == pytest.approx(1 / 0.75)
+    assert "6x6 of the model's 8x8 points" in fit.steps[0], fit.steps
+    assert not any("WARNING" in s for s in fit.steps)
+    t = fit.transient
+    pad = np.ones((8, 8), bool)
+    pad[1:7, 1:7] = False
+    assert (t[:, pad] == 0).all() and (t[:, ~pad] > 0).all()
+    src = _with_return(150).transient.sum((1, 2), dtype=np.float64)
+    inside = src[:170].sum() + src[170] * (2.56 / 0.75 / 0.02 - 170)  # the window's counts
+    np.testing.assert_allclose(t.sum(dtype=np.float64), inside, rtol=1e-5)
+    assert set(fit.rows) == set(range(1, 7)) and (fit.cols == fit.rows).all()
+    late = t.reshape(64, -1).sum(1)
+    assert late.argmax() == int(3.04 * 0.75 / G.delta_t)  # the return (its centre), scaled
+
+
+def test_a_retroreflective_capture_is_brought_to_the_diffuse_fall_off():
+    """A retroreflective confocal capture is its diffuse one with each bin's signal times
+    ``(r / r_ref)^2``: divided back, on a flat background, the two agree up to a gain."""
+    from nlosnet.infer import _to_diffuse
+
+    t = np.full((128, 4, 4), 5.0)
+    r = (np.arange(128) + 0.5) * 0.02 / 2
+    for k, a in ((40, 300.0), (90, 80.0)):  # two diffuse returns, at r = 0.4 and 0.9 m
+        t[k:k + 3] += a
+    diffuse = Capture(transient=t.astype(np.float32), kind="confocal",
+                      sensor_grid_xyz=wall_grid(1.0, 4), delta_t=0.02, t_start=0.0)
+    retro = diffuse.replace(transient=(5.0 + (t - 5.0) * r[:, None, None] ** 2).astype(
+        np.float32), metadata={"radiometry": "retroreflective"})
+    back, steps = _to_diffuse(retro)
+    assert steps and "1/r^2" in steps[0]
+    assert _to_diffuse(diffuse) == (diffuse, [])  # a diffuse capture is left as it is
+    sig = np.asarray(back.transient, np.float64) - 5.0
+    want = t - 5.0
+    gain = sig[40, 0, 0] / want[40, 0, 0]
+    np.testing.assert_allclose(sig, want * gain, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(back.transient)[:30], 5.0, rtol=1e-6)  # flat
+
+
+def test_the_shipped_model_finds_a_surface_beyond_its_depths_at_the_walls_scale():
+    """Two planes on a 0.7 m wall (forward-model render, no stated volume): at the wall's
+    scale (x 1.43) the one at 1.05 m lies at 1.50 m, past the model's 1.2 m; shrunk into
+    its depths, the shipped model finds it at its depth."""
+    pytest.importorskip("onnxruntime")
+    from nlosnet import zoo
+    from nlosnet.default_scene import render_scene, scene_ground_truth
+    from nlosnet.infer import OnnxModel, infer_capture
+
+    rects = ((-0.30, -0.05, -0.25, 0.25, 0.65, 0.9), (0.05, 0.30, -0.25, 0.25, 1.05, 0.9))
+    g = CaptureGeometry(wall_size=0.7, n_points=32, n_bins=512, delta_t=0.005, z_min=0.3,
+                        z_max=1.2)
+    cap = render_scene(rects, g, samples_per_m=48, photons_per_point=None).replace(
+        volume_bounds=None)
+    depth, mask, _ = scene_ground_truth(rects, g)
+    res = infer_capture(cap, OnnxModel(zoo.ZOO / f"{zoo.DEFAULT}.onnx"))
+    assert any("padded" in s for s in res.metadata["fitted"]), res.metadata["fitted"]
+    far = mask & (depth == 1.05)
+    found = res.mask & far
+    assert found.sum() >= 0.9 * far.sum()
+    assert abs(np.median(res.depth[found]) - 1.05) < 0.015
+    near = res.mask & mask & (depth == 0.65)
+    assert near.sum() >= 0.9 * (mask & (depth == 0.65)).sum()
+    assert abs(np.median(res.depth[near]) - 0.65) < 0.04

@@ -107,9 +107,11 @@ def test_real_captures_reconstruct_to_a_compact_object(name, method, tmp_path):
 @pytest.mark.parametrize("name", [n if n == "data_s_u.mat" else
                                   pytest.param(n, marks=pytest.mark.slow) for n in sorted(FILES)])
 def test_the_shipped_model_accepts_every_real_capture(name):
-    """A 0.7-1 m wall, 4 ps bins, 32 x 32 or 64 x 64 points: the capture is rescaled into the
-    model's frame (gated, rebinned, resampled) and the maps come back on its own grid, with
-    depths in the model's range scaled back."""
+    """A 0.7-1 m wall, 4 ps bins, 32 x 32 or 64 x 64 points, retroreflective: the capture is
+    rescaled into the model's frame (gated, brought to the diffuse fall-off, rebinned,
+    resampled) and the maps come back on its own grid, with depths in the model's range
+    scaled back. The S-U's U (about 1.05 m) lies past the model's depths at its wall's
+    scale: the capture is shrunk into them, and the U is found."""
     pytest.importorskip("onnxruntime")
     from nlosnet import zoo
     from nlosnet.infer import OnnxModel, infer_capture
@@ -121,6 +123,11 @@ def test_the_shipped_model_accepts_every_real_capture(name):
     assert res.depth.shape == res.mask.shape == (n, n) and res.finite()
     steps = " ".join(res.metadata["fitted"])
     assert "direct light gated" in steps and "rebinned" in steps and "scaled by" in steps
+    assert "diffuse one" in steps and "WARNING" not in steps
     k = res.metadata.get("depth_scale", 1.0)
     g = model.geometry
     assert (res.depth >= g.z_min * k - 1e-4).all() and (res.depth <= g.z_max * k + 1e-4).all()
+    if name == "data_s_u.mat":
+        assert "padded" in steps
+        deep = res.mask & (res.depth > 0.9)
+        assert deep[:, n // 2:].sum() >= 200 and deep[:, :n // 2].sum() <= 50  # the U, right
