@@ -71,20 +71,22 @@ def test_the_check_set_renders_to_a_dataset_with_its_stated_depths(tmp_path):
         assert json.loads(h5["scene_spec"].asstr()[0])["family"] == "checkset"
 
 
-# The shipped default's mean depth bias (mm, estimate - truth on the true mask) on the check
+# Each shipped model's mean depth bias (mm, estimate - truth on the true mask) on the check
 # set's fronto-parallel planes, and its RMSE over the LCT's on the same render, must stay
-# within what it had when shipped (docs/model_card.md: -1.7, +1.0, -0.6, +4.3 and +7.3 mm at
-# 0.40-1.00 m). The aim is +-2 mm and 1 mm over the LCT; these bounds catch a regression.
-PLANE_BIAS_MM = 8.0
-RMSE_OVER_LCT_MM = 6.0
+# within what it had when shipped (docs/model_card.md, noise-free at 0.40-1.00 m: the
+# default -1.7, +1.0, -0.6, +4.3, +7.3 mm, RMSE up to 4.9 mm over the LCT's; the broad
+# model -1.3, -2.7, -0.5, 0.0, +1.9 mm, up to 0.8 mm over). The aim is +-2 mm and 1 mm over
+# the LCT; these bounds catch a regression.
+PLANE_BOUNDS = {"physics_confocal32": (8.0, 6.0), "physics_confocal32_broad": (3.5, 1.5)}
 PLANES = ("plane_0.40", "plane_0.55", "plane_0.70", "plane_0.85", "plane_1.00")
 
 
 @sim
 @pytest.mark.slow
-def test_the_default_model_is_unbiased_on_fronto_parallel_planes(tmp_path):
+@pytest.mark.parametrize("name", sorted(PLANE_BOUNDS))
+def test_the_shipped_models_are_unbiased_on_fronto_parallel_planes(tmp_path, name):
     """Planes parallel to the wall from 0.4 to 1.0 m, rendered noise-free at the shipped
-    default's geometry: the physics is exact there (the LCT reaches the bin floor), so a
+    models' geometry: the physics is exact there (the LCT reaches the bin floor), so a
     bias of the model is the model's."""
     import torch
     import yaml
@@ -97,11 +99,12 @@ def test_the_default_model_is_unbiased_on_fronto_parallel_planes(tmp_path):
     assert [s["name"] for s in entries] == list(PLANES)
     scenes = tmp_path / "planes.yaml"
     scenes.write_text(yaml.safe_dump({"scenes": entries}))
-    model = zoo.load(zoo.DEFAULT)
+    bias_mm, over_lct_mm = PLANE_BOUNDS[name]
+    model = zoo.load(name)
     out = write_checkset(tmp_path / "planes.h5", model.geometry, scenes=scenes,
                          progress=False)
     with DatasetFile(out) as ds, torch.no_grad():
-        for i, name in enumerate(PLANES):
+        for i, plane in enumerate(PLANES):
             cap, gt = ds.capture(i), ds.ground_truth(i)
             m = gt["mask"]
             depth = model(torch.as_tensor(cap.transient)[None])[0, 0].numpy()
@@ -109,5 +112,5 @@ def test_the_default_model_is_unbiased_on_fronto_parallel_planes(tmp_path):
             lct = reconstruct_capture(cap, "lct").depth
             lct_rmse = float(np.sqrt(((lct - gt["depth"])[m] ** 2).mean()))
             bias, rmse = 1e3 * float(err.mean()), 1e3 * float(np.sqrt((err ** 2).mean()))
-            assert abs(bias) <= PLANE_BIAS_MM, (name, bias)
-            assert rmse <= 1e3 * lct_rmse + RMSE_OVER_LCT_MM, (name, rmse, 1e3 * lct_rmse)
+            assert abs(bias) <= bias_mm, (plane, bias)
+            assert rmse <= 1e3 * lct_rmse + over_lct_mm, (plane, rmse, 1e3 * lct_rmse)

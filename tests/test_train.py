@@ -1120,3 +1120,55 @@ def test_the_cache_draws_the_sensor_variations_and_changes_the_inputs(data):
     off = PreparedCache(d, model.prepare, 1, [1e3, 1e3], [0.0, 0.0], seed=0,
                         augment=SensorAugment({}, GEOM.delta_t, 0.0, GEOM.n_bins))
     assert torch.equal(plain.inputs, off.inputs)  # inactive: the same draws exactly
+
+
+def test_an_empty_border_zeroes_the_counts_and_empties_the_truth_under_it(data):
+    """data.empty_border: a share of the samples lose a border of scan points (zero counts,
+    nothing to reconstruct there), reproducibly from the seed, the same under every wall
+    symmetry; in the cache the widths are kept per realisation and applied to the truth of
+    the batches drawn from it."""
+    from nlosnet.models.unet import apply_symmetry
+    from train.config import TrainConfigError, check
+    from train.data import DatasetArrays, EmptyBorder, PreparedCache, batches
+
+    off = EmptyBorder({})
+    assert not off.active and (off.draw(5, torch.Generator()) == 0).all()
+    eb = EmptyBorder({"empty_border": 0.5, "empty_border_max": 2})
+    w = eb.draw(64, torch.Generator().manual_seed(1))
+    assert torch.equal(w, eb.draw(64, torch.Generator().manual_seed(1)))
+    assert 0 < int((w > 0).sum()) < 64 and set(w.tolist()) <= {0, 1, 2}
+    for wd in (1, 2, 3):
+        ring = EmptyBorder.ring(wd, 8, 8)
+        assert int(ring.sum()) == 64 - (8 - 2 * wd) ** 2
+        for dims, swap in (([-1], False), ([-2, -1], True), ([], True)):
+            assert torch.equal(apply_symmetry(ring, dims, swap), ring)
+    ds = DatasetArrays(data[0])
+    tau = ds.clean[:4] + 1.0
+    wd = torch.tensor([0, 1, 2, 0])
+    out = eb.counts(tau, wd)
+    assert torch.equal(out[0], tau[0]) and torch.equal(out[3], tau[3])
+    assert (out[2][:, EmptyBorder.ring(2, 8, 8)] == 0).all()
+    assert torch.equal(out[2][:, 2:6, 2:6], tau[2][:, 2:6, 2:6])
+    d, a, m = eb.targets(ds.depth[:4], ds.albedo[:4], ds.mask[:4], wd)
+    assert not m[1][EmptyBorder.ring(1, 8, 8)].any() and (d[1][EmptyBorder.ring(1, 8, 8)]
+                                                          == 0).all()
+    assert torch.equal(m[0], ds.mask[0]) and torch.equal(m[1, 1:7, 1:7], ds.mask[1, 1:7, 1:7])
+
+    model = build_model("physics", GEOM, **FIXED).eval()
+    eb = EmptyBorder({"empty_border": 1.0, "empty_border_max": 2})
+    cache = PreparedCache(ds, model.prepare, 2, [1e3, 1e3], [0.0, 0.0], seed=0, border=eb)
+    plain = PreparedCache(ds, model.prepare, 2, [1e3, 1e3], [0.0, 0.0], seed=0)
+    assert (cache.border > 0).all() and not (plain.border > 0).any()
+    assert not torch.equal(cache.inputs, plain.inputs)
+    cfg = {**_physics_cfg(data), "data": {**_physics_cfg(data)["data"], "empty_border": 1.0,
+                                          "empty_border_max": 2}}
+    seen = 0
+    for _, d, _, m in batches(ds, cfg, 0, train=True, cache=cache, border=eb):
+        seen += 1
+        edge = EmptyBorder.ring(1, 8, 8)  # every sample has a border: nothing there
+        assert not m[:, edge].any() and (d[:, edge] == 0).all()
+    assert seen > 0
+    for over in ({"empty_border": 1.5}, {"empty_border": 0.5, "empty_border_max": 0},
+                 {"empty_border_max": 2.5}):
+        with pytest.raises(TrainConfigError, match="'data.empty_border"):
+            check({**cfg, "data": {**cfg["data"], **over}})

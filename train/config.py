@@ -16,7 +16,11 @@ Keys::
             response drawn per sample, uniformly, on top of the dataset's own;
             :func:`baselines.filters.spad_tail`), retroreflective (the share of samples
             turned into retroreflective captures, confocal only;
-            :func:`baselines.filters.retroreflective_gain`)
+            :func:`baselines.filters.retroreflective_gain`), empty_border and
+            empty_border_max (the share of samples, after the photon draws, whose scan
+            loses a border of 1 to empty_border_max points, zero counts and empty ground
+            truth there: the padding of a capture shrunk into a model's depths;
+            :class:`train.data.EmptyBorder`)
     optim:  lr, weight_decay, batch_size, epochs, patience (early stopping), time_budget_min,
             fit_budget (with a time budget: after the first epoch, shorten the cosine
             schedule to the epochs that fit the rest of the budget at that epoch's pace, so
@@ -43,7 +47,8 @@ DEFAULT = {
     "model": {"family": "unet", "options": {}, "init": None},
     "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
              "flips": True, "transpose": False, "cache": 0, "tail_m": None,
-             "tail_fraction": None, "retroreflective": 0.0},
+             "tail_fraction": None, "retroreflective": 0.0, "empty_border": 0.0,
+             "empty_border_max": 0},
     "optim": {"lr": 2e-3, "weight_decay": 0.0, "batch_size": 16, "epochs": 40, "patience": 10,
               "time_budget_min": None, "fit_budget": False,
               "channels_last": False},
@@ -165,6 +170,14 @@ def check(cfg: dict) -> None:
     if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 <= r <= 1:
         raise TrainConfigError(f"config key 'data.retroreflective': expected a share in "
                                f"[0, 1], got {r!r}")
+    e = cfg["data"].get("empty_border", 0.0)
+    if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 <= e <= 1:
+        raise TrainConfigError(f"config key 'data.empty_border': expected a share in [0, 1], "
+                               f"got {e!r}")
+    em = cfg["data"].get("empty_border_max", 0)
+    if isinstance(em, bool) or not isinstance(em, int) or em < 0 or (e > 0 and em < 1):
+        raise TrainConfigError(f"config key 'data.empty_border_max': expected a whole number "
+                               f"of scan points (>= 1 with data.empty_border), got {em!r}")
     init = cfg["model"].get("init")
     if init is not None and not Path(str(init)).is_file():
         raise TrainConfigError(f"config key 'model.init': {init}: no such checkpoint")

@@ -20,6 +20,12 @@
   ``data.retroreflective``; :class:`SensorAugment`): before the photon draws, a sample may
   get a slow timing tail and may be turned into a retroreflective capture, so that a model
   trained on simulated diffuse scenes meets what real SPAD captures hold.
+- Empty scan borders (``data.empty_border``, ``data.empty_border_max``;
+  :class:`EmptyBorder`): after the photon draws, a share of the samples lose a border of
+  scan points, 1 to ``empty_border_max`` points wide, set to zero counts, and the ground
+  truth under it is empty: what ``nlosnet infer`` gives a model when it shrinks a capture
+  into the model's depths and pads its scan (``docs/concepts.md``, "Signal past a model's
+  window").
 
 All randomness comes from ``(seed, epoch, batch)``, so a resumed run draws exactly what an
 uninterrupted one would.
@@ -284,6 +290,65 @@ class SensorAugment:
         return out
 
 
+class EmptyBorder:
+    """A border of empty scan points on a share of the samples (``data.empty_border``, up
+    to ``data.empty_border_max`` points wide): the padding of a capture shrunk into a model's
+    depths (:func:`nlosnet.infer.fit_rescaled`), where nothing was measured and nothing is to
+    be reconstructed.
+
+    :meth:`draw` gives each sample's width (0: none; one uniform draw and one width draw per
+    sample from ``gen``, whatever the share); :meth:`counts` zeroes the border of counts
+    ``(B, T, H, W)`` and :meth:`targets` empties the ground truth ``(B, H, W)`` under it
+    (mask off, depth and albedo 0). A border is the same under the wall-axis flips and
+    swaps, so widths drawn before a symmetry hold after it.
+    """
+
+    def __init__(self, data_cfg: dict):
+        self.share = float(data_cfg.get("empty_border") or 0.0)
+        self.max = int(data_cfg.get("empty_border_max") or 0)
+
+    @property
+    def active(self) -> bool:
+        return self.share > 0 and self.max > 0
+
+    def draw(self, n: int, gen: torch.Generator) -> torch.Tensor:
+        """``(n,)`` int: each sample's border width, in scan points."""
+        if not self.active:
+            return torch.zeros(n, dtype=torch.int64)
+        u = torch.rand(n, generator=gen, dtype=torch.float64)
+        w = torch.randint(1, self.max + 1, (n,), generator=gen)
+        return torch.where(u < self.share, w, torch.zeros_like(w))
+
+    @staticmethod
+    def ring(width: int, h: int, w: int) -> torch.Tensor:
+        """``(h, w)`` bool: the points within ``width`` of the scan's edge."""
+        inner = torch.zeros(h, w, dtype=torch.bool)
+        if 2 * width < min(h, w):
+            inner[width:h - width, width:w - width] = True
+        return ~inner
+
+    def counts(self, tau: torch.Tensor, widths: torch.Tensor) -> torch.Tensor:
+        """``tau`` ``(B, T, H, W)`` with each sample's border set to 0 (a copy where any)."""
+        if not bool((widths > 0).any()):
+            return tau
+        tau = tau.clone()
+        for i, wd in enumerate(widths.tolist()):
+            if wd > 0:
+                tau[i][:, self.ring(wd, *tau.shape[-2:])] = 0
+        return tau
+
+    def targets(self, depth, albedo, mask, widths: torch.Tensor):
+        """The ground truth ``(B, H, W)`` each with nothing under each sample's border."""
+        if not bool((widths > 0).any()):
+            return depth, albedo, mask
+        depth, albedo, mask = depth.clone(), albedo.clone(), mask.clone()
+        for i, wd in enumerate(widths.tolist()):
+            if wd > 0:
+                r = self.ring(wd, *mask.shape[-2:])
+                depth[i][r], albedo[i][r], mask[i][r] = 0, 0, False
+        return depth, albedo, mask
+
+
 def per_point_counts(clean: torch.Tensor) -> torch.Tensor:
     """``(B,)``: the mean over scan points of each sample's summed transient (what
     :func:`spad_resample` scales to the photon budget)."""
@@ -315,7 +380,8 @@ class PreparedCache:
 
     def __init__(self, data: DatasetArrays, prepare, k: int, photons, background,
                  seed: int = 0, threads: int = 1, progress: bool = False, rank: int = 0,
-                 world: int = 1, binning: int = 1, augment: SensorAugment | None = None):
+                 world: int = 1, binning: int = 1, augment: SensorAugment | None = None,
+                 border: EmptyBorder | None = None):
         import time
 
         from tqdm import tqdm
@@ -335,6 +401,7 @@ class PreparedCache:
         with torch.no_grad():  # the front end's output shape, from one scene
             z1 = prepare(bin_sum(data.clean_range(0, 1)[0], b))
         self.inputs = torch.zeros((int(k), n, *z1.shape[1:]), dtype=torch.float16)
+        self.border = torch.zeros((int(k), n), dtype=torch.int64)  # EmptyBorder widths
         owned: dict[int, list[int]] = {}  # chunk -> the realisations this process builds
         for r in range(int(k)):
             for j in range(n_chunks):
@@ -355,6 +422,9 @@ class PreparedCache:
                         clean, per_point = bin_sum(varied, b), per_point_counts(varied)
                     tau = spad_resample(clean, per_point, photons, background, gen,
                                         item_gens, threads)
+                    if border is not None and border.active:
+                        wd = border.draw(i1 - i0, _generator(seed, 9, r, j))
+                        tau, self.border[r, i0:i1] = border.counts(tau, wd), wd
                     self.inputs[r, i0:i1] = prepare(tau).to(torch.float16)
                     bar.update(1)
         bar.close()
@@ -366,6 +436,7 @@ class PreparedCache:
                 part = flat[i0:i0 + self.REDUCE_ELEMENTS].float()  # exact: one owner each
                 dist.all_reduce(part)
                 flat[i0:i0 + part.numel()] = part.to(torch.float16)
+            dist.all_reduce(self.border)  # zeros where another process built the chunk
         self.k = int(k)
         self.seconds = time.perf_counter() - t0
 
@@ -406,7 +477,7 @@ def _apply_symmetry(xs, dims: list[int], swap: bool):
 
 def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: int = 0,
             world: int = 1, cache: PreparedCache | None = None,
-            augment: SensorAugment | None = None):
+            augment: SensorAugment | None = None, border: EmptyBorder | None = None):
     """Yield ``(tau, depth, albedo, mask)`` batches for one epoch (this rank's share).
 
     With a training ``cache``, the first entry is instead the prepared inputs of one cached
@@ -433,6 +504,8 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
             dims, swap = _symmetry(gen, cfg, d.shape)
             tau = cache.gather(r, idx, dims, swap)
             d, a, m = _apply_symmetry((d, a, m), dims, swap)
+            if border is not None:  # the cache's own widths (a border is symmetric)
+                d, a, m = border.targets(d, a, m, cache.border[r, idx])
         else:
             if train and photons is not None and data.clean is not None:
                 item_gens = [_generator(seed, epoch, j, 3, k) for k in range(len(idx))]
@@ -442,6 +515,10 @@ def batches(data: DatasetArrays, cfg: dict, epoch: int, *, train: bool, rank: in
                     per_point = per_point_counts(clean)
                 tau = spad_resample(clean, per_point, photons,
                                     cfg["data"]["background"], gen, item_gens, threads)
+                if border is not None and border.active:
+                    wd = border.draw(len(idx), _generator(seed, epoch, j, 6))
+                    tau = border.counts(tau, wd)
+                    d, a, m = border.targets(d, a, m, wd)
             elif data.noisy is None:
                 raise ValueError(f"{data.path}: the stored counts were not loaded "
                                  "(DatasetArrays(noisy=False))")

@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from train.data import DatasetArrays, PreparedCache, SensorAugment, batches
+from train.data import DatasetArrays, EmptyBorder, PreparedCache, SensorAugment, batches
 
 log = logging.getLogger(__name__)
 RUN_FILES = ("config.yaml", "metrics.csv", "best.pt", "last.pt", "best.json", "last.json")
@@ -177,7 +177,7 @@ def _build_cache(model, data: DatasetArrays, cfg: dict, progress: bool, rank: in
     return PreparedCache(data, model.prepare_binned if fb > 1 else model.prepare, k,
                          cfg["data"]["photons"], cfg["data"]["background"], int(cfg["seed"]),
                          threads, progress, rank=rank, world=world, binning=fb,
-                         augment=sensor_augment(data, cfg))
+                         augment=sensor_augment(data, cfg), border=EmptyBorder(cfg["data"]))
 
 
 def sensor_augment(data: DatasetArrays, cfg: dict) -> SensorAugment:
@@ -466,7 +466,7 @@ def _train_epoch(run: _Run, net, head, tr_data, cfg: dict, ep: int, cache, *, ra
     total, count = 0.0, 0
     augment = None if cache is not None else sensor_augment(tr_data, cfg)
     for tau, d, a, m in batches(tr_data, cfg, ep, train=True, rank=rank, world=world,
-                                cache=cache, augment=augment):
+                                cache=cache, augment=augment, border=EmptyBorder(cfg["data"])):
         if nhwc:  # batches are (B, C, H, W)
             tau = tau.contiguous(memory_format=torch.channels_last)
         pred = net(tau)
