@@ -189,7 +189,8 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
     cap, gated = _gate_direct_light(cap)
     cap, falloff = _to_diffuse(cap)
     gated += falloff
-    shrink = signal_scale(cap, geometry)
+    excess = _excess_by_path(cap)  # once: the shrink and the warning both read it
+    shrink = signal_scale(cap, geometry, excess)
     try:
         if shrink is not None:
             raise CaptureError("the signal runs deeper than the model's depths",
@@ -205,8 +206,13 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
             raise CaptureError(f"{exact.message}; nor can it be rescaled into the model's "
                                f"frame: {where}{other.message}", file=exact.file,
                                field=exact.field) from None
+    if shrink is not None and fit.steps[0].startswith("shrunk"):
+        fit.steps[0] += (f": {100 * SIGNAL_QUANTILE:.0f} % of the signal above background "
+                         f"arrives by {_path_quantile(excess, SIGNAL_QUANTILE):.3g} m of "
+                         f"path, and the model's depths end at {geometry.z_max:g} m "
+                         f"({2 * geometry.z_max:g} m of path straight ahead)")
     fit.steps[:0] = gated
-    beyond = _signal_past_window(cap, geometry, 1.0 / fit.depth_scale)
+    beyond = _share_past_window(excess, geometry, 1.0 / fit.depth_scale)
     if beyond > BEYOND_WARN:
         msg = (f"WARNING: {100 * beyond:.0f} % of the signal above background arrives after "
                f"this model's time window ends (path {_window_end(geometry):.3g} m scaled, "
@@ -226,13 +232,14 @@ def _window_end(g) -> float:
     return g.t_start + g.n_bins * g.delta_t
 
 
-def _excess_by_path(cap):
+def _excess_by_path(cap, support=None):
     """``(path, excess)``: each bin's path (m, bin centres) and its counts above the
-    background, summed over scan points (:func:`nlosnet.reconstruct.signal_support`), or
-    ``None`` where no signal is found."""
+    background, summed over scan points (``support``: :func:`nlosnet.reconstruct.
+    signal_support` of ``cap``, computed when not given), or ``None`` where no signal is
+    found."""
     from nlosnet.reconstruct import signal_support
 
-    sup = signal_support(cap)
+    sup = signal_support(cap) if support is None else support
     if not sup.found:
         return None
     h = np.asarray(cap.transient).reshape(cap.n_bins, -1).sum(1, dtype=np.float64)
@@ -242,15 +249,23 @@ def _excess_by_path(cap):
     return cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t, excess
 
 
-def _signal_past_window(cap, g, s: float) -> float:
-    """The share of ``cap``'s (gated) counts above background, summed over scan points,
-    in bins whose path scaled by ``s`` lies past the model's time window: returns the model
-    never sees."""
-    pe = _excess_by_path(cap)
-    if pe is None:
+def _share_past_window(excess, g, s: float) -> float:
+    """The share of the counts above background (:func:`_excess_by_path`) in bins whose
+    path scaled by ``s`` lies past the model's time window: what the model never sees."""
+    if excess is None:
         return 0.0
-    path, excess = pe
-    return float(excess[path * s >= _window_end(g)].sum() / excess.sum())
+    path, e = excess
+    return float(e[path * s >= _window_end(g)].sum() / e.sum())
+
+
+def _path_quantile(excess, q: float) -> float | None:
+    """The path (m) by which a share ``q`` of the counts above background
+    (:func:`_excess_by_path`) has arrived; ``None`` without signal."""
+    if excess is None:
+        return None
+    path, e = excess
+    c = np.cumsum(e) / e.sum()
+    return float(path[min(int(np.searchsorted(c, q)), path.size - 1)])
 
 
 SIGNAL_QUANTILE = 0.95  # the share of the signal a shrunk capture brings inside 2 z_max
@@ -259,12 +274,7 @@ SIGNAL_QUANTILE = 0.95  # the share of the signal a shrunk capture brings inside
 def signal_path(cap, q: float = SIGNAL_QUANTILE) -> float | None:
     """The path (m) by which a share ``q`` of ``cap``'s counts above background (summed
     over scan points) has arrived; ``None`` where no signal is found."""
-    pe = _excess_by_path(cap)
-    if pe is None:
-        return None
-    path, excess = pe
-    c = np.cumsum(excess) / excess.sum()
-    return float(path[min(int(np.searchsorted(c, q)), path.size - 1)])
+    return _path_quantile(_excess_by_path(cap), q)
 
 
 def _wall_side(cap) -> float | None:
@@ -284,7 +294,7 @@ def _wall_side(cap) -> float | None:
     return float(w * dx)
 
 
-def signal_scale(cap, g) -> float | None:
+def signal_scale(cap, g, excess=None) -> float | None:
     """The scale that brings a confocal capture's signal inside a model's depths, where the
     wall's scale would lose a share of it, else ``None``.
 
@@ -296,14 +306,15 @@ def signal_scale(cap, g) -> float | None:
     the straight-ahead return of the model's deepest depth; 99 % of the default training
     draw's scenes have their 95 % path inside it. A shrunk scan is padded with empty
     points, which costs accuracy, so it is the fallback (``docs/concepts.md``, "Signal past
-    a model's window").
+    a model's window"). ``excess``: :func:`_excess_by_path` of ``cap``, if already made.
     """
     if cap.kind != "confocal" or g.kind != "confocal" or cap.volume_bounds is not None:
         return None
     side = _wall_side(cap)
-    if side is None or _signal_past_window(cap, g, g.wall_size / side) <= BEYOND_WARN:
+    excess = _excess_by_path(cap) if excess is None else excess
+    if side is None or _share_past_window(excess, g, g.wall_size / side) <= BEYOND_WARN:
         return None
-    p = signal_path(cap)
+    p = _path_quantile(excess, SIGNAL_QUANTILE)
     if p is None or p <= 0:
         return None
     s = 2.0 * g.z_max / p
@@ -368,7 +379,7 @@ def _to_diffuse(cap):
     if cap.metadata.get("radiometry") != "retroreflective" or cap.kind != "confocal":
         return cap, []
     sup = signal_support(cap)
-    pm = signal_path(cap, 0.5)
+    pm = _path_quantile(_excess_by_path(cap, sup), 0.5)
     if not sup.found or sup.background is None or pm is None or pm <= 0:
         return cap, []
     path = cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t
@@ -506,12 +517,9 @@ def fit_rescaled(cap, geometry, source=None, scale: float | None = None) -> Fitt
         k = min(n, max(k, -(-n // 2), int(np.ceil(0.5 * side / pitch - 1e-6))))
         if k < n:
             s = k * pitch / side
-            steps = [f"scaled by {s:.4g} into the model's frame (wall {side:.3g} m -> "
-                     f"{s * side:.3g} m, {k}x{k} of the model's {n}x{n} points, the scan "
-                     f"padded with empty points around it; depths scaled back): "
-                     f"{100 * SIGNAL_QUANTILE:.0f} % of the signal above background "
-                     f"arrives by {signal_path(cap):.3g} m of path, and the model's depths "
-                     f"end at {g.z_max:g} m ({2 * g.z_max:g} m of path straight ahead)"]
+            steps = [f"shrunk: scaled by {s:.4g} into the model's frame (wall {side:.3g} m "
+                     f"-> {s * side:.3g} m, {k}x{k} of the model's {n}x{n} points, the scan "
+                     f"padded with empty points around it; depths scaled back)"]
     _check_depths(cap, g, s, src)
     dt, t0 = cap.delta_t * s, cap.t_start * s
     if dt > g.delta_t * (1 + 1e-6):
