@@ -200,17 +200,17 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
         if cap.kind != "confocal" or geometry.kind != "confocal":
             raise
         try:
-            fit = fit_rescaled(cap, geometry, source, scale=shrink)
+            why = None if shrink is None else (
+                f"{100 * SIGNAL_QUANTILE:.0f} % of the signal above background arrives by "
+                f"{_path_quantile(excess, SIGNAL_QUANTILE):.3g} m of path, and the model's "
+                f"depths end at {geometry.z_max:g} m ({2 * geometry.z_max:g} m of path "
+                f"straight ahead)")
+            fit = fit_rescaled(cap, geometry, source, scale=shrink, why=why)
         except CaptureError as other:
             where = f"field '{other.field}': " if other.field != exact.field else ""
             raise CaptureError(f"{exact.message}; nor can it be rescaled into the model's "
                                f"frame: {where}{other.message}", file=exact.file,
                                field=exact.field) from None
-    if shrink is not None and fit.steps[0].startswith("shrunk"):
-        fit.steps[0] += (f": {100 * SIGNAL_QUANTILE:.0f} % of the signal above background "
-                         f"arrives by {_path_quantile(excess, SIGNAL_QUANTILE):.3g} m of "
-                         f"path, and the model's depths end at {geometry.z_max:g} m "
-                         f"({2 * geometry.z_max:g} m of path straight ahead)")
     fit.steps[:0] = gated
     beyond = _share_past_window(excess, geometry, 1.0 / fit.depth_scale)
     if beyond > BEYOND_WARN:
@@ -246,7 +246,7 @@ def _excess_by_path(cap, support=None):
     excess = np.clip(h - sup.level, 0.0, None)
     if not excess.sum() > 0:
         return None
-    return cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t, excess
+    return cap.bin_centres, excess
 
 
 def _share_past_window(excess, g, s: float) -> float:
@@ -382,7 +382,7 @@ def _to_diffuse(cap):
     pm = _path_quantile(_excess_by_path(cap, sup), 0.5)
     if not sup.found or sup.background is None or pm is None or pm <= 0:
         return cap, []
-    path = cap.t_start + (np.arange(cap.n_bins) + 0.5) * cap.delta_t
+    path = cap.bin_centres
     r = np.clip(path, max(path[sup.k0], 1e-6), None) / 2  # no gain before the signal
     gain = (r / (pm / 2)) ** 2
     bg = sup.background.astype(np.float64)
@@ -469,7 +469,8 @@ def overlap_matrix(src_edges: np.ndarray, dst_edges: np.ndarray) -> np.ndarray:
     return np.clip(hi - lo, 0.0, None) / width
 
 
-def fit_rescaled(cap, geometry, source=None, scale: float | None = None) -> Fitted:
+def fit_rescaled(cap, geometry, source=None, scale: float | None = None,
+                 why: str | None = None) -> Fitted:
     """Bring a confocal capture of another wall size, scan density, bin width or time offset
     to ``geometry`` (``docs/concepts.md``, "Defaults"):
 
@@ -480,7 +481,8 @@ def fit_rescaled(cap, geometry, source=None, scale: float | None = None) -> Fitt
        (:func:`signal_scale`: a signal deeper than the model's depths at that scale) the
        capture is shrunk further, to ``scale`` rounded down to a whole number of the
        model's pixels (at least half its wall, and ``s >= 0.5``), and its scan is padded
-       with empty points around it, centred in the model's wall;
+       with empty points around it, centred in the model's wall (``why``, the reason,
+       ends that step's description);
     2. (the direct light is gated before, by :func:`fit_capture`);
     3. **time**: count-conserving fractional rebinning onto the model's bins (each capture
        bin's counts split over the model bins it overlaps); a capture bin, once scaled, may
@@ -519,7 +521,8 @@ def fit_rescaled(cap, geometry, source=None, scale: float | None = None) -> Fitt
             s = k * pitch / side
             steps = [f"shrunk: scaled by {s:.4g} into the model's frame (wall {side:.3g} m "
                      f"-> {s * side:.3g} m, {k}x{k} of the model's {n}x{n} points, the scan "
-                     f"padded with empty points around it; depths scaled back)"]
+                     f"padded with empty points around it; depths scaled back)"
+                     + (f": {why}" if why else "")]
     _check_depths(cap, g, s, src)
     dt, t0 = cap.delta_t * s, cap.t_start * s
     if dt > g.delta_t * (1 + 1e-6):
