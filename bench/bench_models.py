@@ -16,7 +16,9 @@ per sample over the mask (classical albedo is relative; the same fit is applied 
 models); time per capture (s). With models and classical methods, a second table gives each
 model's depth RMSE over the best classical method's at each level, and a third splits the
 depth RMSE between the scenes with an object of a family held out of training (digits,
-meshes) and the others.
+meshes) and the others. A model trained at another geometry than the test set's (a 32 x 32
+model on a 64 x 64 set) is served as ``nlosnet infer`` serves it (its fitting steps; the
+maps repeated back to the set's grid), its time including the fitting.
 """
 
 from __future__ import annotations
@@ -119,8 +121,9 @@ def main() -> int:
     import h5py
     import torch
 
+    from nlosnet.infer import infer_capture
     from nlosnet.io.nlosnet_h5 import DatasetFile
-    from nlosnet.models import load_checkpoint
+    from nlosnet.models import CheckpointModel, load_checkpoint
     from nlosnet.reconstruct import reconstruct_capture
 
     torch.set_num_threads(2)
@@ -128,6 +131,7 @@ def main() -> int:
         tmpl = ds.capture(0)
         cfg_scenes = ds.metadata.get("config", {}).get("scenes", {})
         checkset = ds.metadata.get("checkset")  # the independent set: scenes by name
+        set_geom = ds.metadata.get("geometry")
     held_fams = set(cfg_scenes.get("held_out", []))  # the families its config holds out
     with h5py.File(args.test, "r") as h5:
         n = min(args.n, h5["transient"].shape[0])
@@ -136,6 +140,12 @@ def main() -> int:
         specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
     held = [any(o["shape"] in held_fams for o in s["objects"]) for s in specs]
     models = {Path(p).parent.name + "/" + Path(p).name: load_checkpoint(p) for p in args.model}
+    # a model trained at another geometry (e.g. a 32 x 32 model on a 64 x 64 set) runs on
+    # each capture as nlosnet infer fits it (block sums, rescaling) and its maps go back
+    # to the set's grid
+    served = {name: CheckpointModel(p) for (name, m), p in zip(models.items(), args.model,
+                                                                strict=True)
+              if m.geometry.to_dict() != set_geom}
     results, accs = {}, {}
     for level in args.levels:
         photons, background = LEVELS[level]
@@ -165,6 +175,11 @@ def main() -> int:
             acc = Acc(held)
             with torch.no_grad():
                 for i in range(n):
+                    if name in served:  # another geometry: as nlosnet infer serves it
+                        r = infer_capture(tmpl.replace(transient=taus[i]), served[name])
+                        acc.add(r.depth, r.albedo, r.mask, gt_d[i], gt_a[i], gt_m[i],
+                                r.runtime_s)
+                        continue
                     x = torch.as_tensor(taus[i])[None]
                     t0 = time.perf_counter()
                     p = model(x)[0].numpy()

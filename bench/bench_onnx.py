@@ -7,10 +7,11 @@ Run::
 
 Each ``--model`` is a shipped model's name (its ``nlosnet/zoo/NAME.onnx`` is used when it
 exists) or a checkpoint (exported to a temporary folder first). Input: the built-in demo scene
-rendered by the forward model at 1e4 photons per scan point (Poisson counts), repeated to the
-batch. torch runs the model as trained (``torch.no_grad``, FFT light-cone layers); onnxruntime
-runs the exported graph (matrix-product light-cone layers) with ``--threads`` intra-op threads
-(torch gets the same number). Rounds alternate between the two so that both see the same load;
+rendered by the forward model at the model's own geometry (32 x 32 or 64 x 64 points) at 1e4
+photons per scan point (Poisson counts), repeated to the batch. torch runs the model as
+trained (``torch.no_grad``, FFT light-cone layers); onnxruntime runs the exported graph
+(matrix-product light-cone layers) with ``--threads`` intra-op threads (torch gets the same
+number). Rounds alternate between the two so that both see the same load;
 the table gives the median time per call, per capture, and captures per second.
 """
 
@@ -26,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 
-def _capture(photons: float, seed: int = 0) -> np.ndarray:
+def _capture(photons: float, geometry, seed: int = 0) -> np.ndarray:
     from nlosnet.default_scene import render_scene
 
-    cap = render_scene(photons_per_point=photons)
+    cap = render_scene(config=geometry, photons_per_point=photons)
     rng = np.random.default_rng(seed)
     return rng.poisson(np.clip(cap.transient, 0, None)).astype(np.float32)
 
@@ -66,12 +67,12 @@ def bench(specs, batches=(1, 16), threads: int = 2, rounds: int = 5, reps: int =
     from nlosnet.models import load_checkpoint
 
     torch.set_num_threads(threads)
-    x1 = _capture(photons)
     rows = []
     with tempfile.TemporaryDirectory() as td:
         for spec in specs:
             pt, onnx_path = _resolve(spec, Path(td))
             model = load_checkpoint(pt)
+            x1 = _capture(photons, model.geometry)  # the scene at the model's own geometry
             sess = OnnxModel(onnx_path, threads=threads)
             for b in batches:
                 xb = np.repeat(x1[None], b, 0)

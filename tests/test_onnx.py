@@ -340,32 +340,37 @@ def test_inference_never_imports_torch(exported, tmp_path):
     assert (tmp_path / "out" / "c.h5").exists()
 
 
-def test_the_shipped_onnx_model_matches_its_checkpoint():
-    """nlosnet/zoo/<default>.onnx: its sidecar's hash, and parity with the .pt on random
-    counts and on the demo scene (and on the real captures, when present)."""
+@pytest.mark.parametrize("name", ["physics_confocal32",
+                                  pytest.param("physics_confocal64", marks=pytest.mark.slow)])
+def test_the_shipped_onnx_model_matches_its_checkpoint(name):
+    """nlosnet/zoo/<name>.onnx (the default, and the 64 x 64 model): its sidecar's hash,
+    and parity with the .pt on random counts and on the demo scene at the model's
+    geometry (and on the real captures, when present)."""
     from nlosnet import zoo
     from nlosnet.default_scene import render_scene
     from nlosnet.infer import OnnxModel
 
-    path = zoo.ZOO / f"{zoo.DEFAULT}.onnx"
-    model = OnnxModel(path, threads=2)
-    torch_model = zoo.load()
-    assert model.geometry == torch_model.geometry
+    model = OnnxModel(zoo.ZOO / f"{name}.onnx", threads=2)
+    torch_model = zoo.load(name)
+    g = torch_model.geometry
+    assert model.geometry == g
     assert model.sidecar["family"] == torch_model.family
-    inputs = [torch.poisson(torch.full((2, 256, 32, 32), 0.2)),
-              render_scene(photons_per_point=1e3).to_tensor(batch=True)]
-    inputs += _real_inputs()
+    n = g.n_points
+    inputs = [torch.poisson(torch.full((2, 256, n, n), 0.2)),
+              render_scene(config=g, photons_per_point=1e3).to_tensor(batch=True)]
+    inputs += _real_inputs(n)
     for x in inputs:
         with torch.no_grad():
             ref = torch_model(x).numpy()
         got = model.run(x.numpy())
-        for i, name in enumerate(("depth", "albedo", "mask_logit")):
-            assert _rel_diff(ref[:, i], got[name]) <= PARITY, name
+        for i, out in enumerate(("depth", "albedo", "mask_logit")):
+            assert _rel_diff(ref[:, i], got[out]) <= PARITY, out
 
 
-def _real_inputs():
-    """The real Stanford captures' counts binned to 32 x 32 x 256 (as model inputs: their
-    geometry differs, so this checks the numerics on real count statistics only)."""
+def _real_inputs(n: int = 32):
+    """The real Stanford captures' counts binned to n x n x 256 (as model inputs: their
+    geometry differs, so this checks the numerics on real count statistics only; captures
+    of fewer points than n are left out)."""
     if not REAL_DATA.is_dir():
         return []
     from nlosnet.io import read_capture
@@ -375,10 +380,12 @@ def _real_inputs():
         cap = read_capture(p)
         tr = np.asarray(cap.transient, np.float64)
         t, h, w = tr.shape
-        fy, fx = h // 32, w // 32
-        tr = tr[:, :32 * fy, :32 * fx].reshape(t, 32, fy, 32, fx).sum((2, 4))
+        fy, fx = h // n, w // n
+        if not fy or not fx:
+            continue
+        tr = tr[:, :n * fy, :n * fx].reshape(t, n, fy, n, fx).sum((2, 4))
         ft = max(1, t // 256)
-        tr = tr[:256 * ft].reshape(-1, ft, 32, 32).sum(1)[:256]
+        tr = tr[:256 * ft].reshape(-1, ft, n, n).sum(1)[:256]
         tr = np.pad(tr, ((0, 256 - tr.shape[0]), (0, 0), (0, 0)))
         out.append(torch.from_numpy(tr.astype(np.float32))[None])
     return out

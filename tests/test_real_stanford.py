@@ -131,3 +131,35 @@ def test_the_shipped_model_accepts_every_real_capture(name):
         assert "padded" in steps
         deep = res.mask & (res.depth > 0.9)
         assert deep[:, n // 2:].sum() >= 200 and deep[:, :n // 2].sum() <= 50  # the U, right
+
+
+@pytest.mark.parametrize("name", [n if n == "data_exit_sign.mat" else
+                                  pytest.param(n, marks=pytest.mark.slow) for n in sorted(FILES)])
+def test_the_64_point_model_serves_a_64_point_capture_at_full_resolution(name):
+    """physics_confocal64 takes the 64 x 64 Stanford captures point for point (no block
+    sums, no spatial resampling unless shrunk), and the 32 x 32 outdoor S resampled up;
+    its maps are not 2 x 2 blocks, and its albedo passes the shape checks of the S-U and
+    the outdoor S."""
+    pytest.importorskip("onnxruntime")
+    from nlosnet import zoo
+    from nlosnet.infer import OnnxModel, infer_capture
+
+    model = OnnxModel(zoo.ZOO / "physics_confocal64.onnx")
+    assert model.geometry.n_points == 64
+    cap = read_capture(REAL_DATA / name)
+    res = infer_capture(cap, model)
+    n = FILES[name][0]
+    steps = " ".join(res.metadata["fitted"])
+    assert res.depth.shape == (n, n) and res.finite() and "WARNING" not in steps
+    assert "scan points summed" not in steps
+    if n == 64 and "shrunk" not in steps:
+        assert "resampled" not in steps
+        d = np.where(res.mask, res.depth, 0.0)
+        blocks = d.reshape(32, 2, 32, 2)
+        uneven = (blocks.max((1, 3)) - blocks.min((1, 3))) > 1e-6
+        assert uneven.mean() > 0.2  # full resolution: most object blocks are not flat
+    assert res.mask.sum() >= 0.02 * n * n
+    # its albedo (gated by its mask) separates the S from the U and draws the outdoor S;
+    # the exit sign's text it does not read (docs/model_card.md)
+    stem = name.removesuffix(".mat")
+    assert check(stem, res.albedo) == (stem != "data_exit_sign")

@@ -516,14 +516,15 @@ def test_the_shipped_models_load_and_describe_themselves():
     assert zoo.DEFAULT in zoo.available() and len(zoo.available()) >= 2
     for name in zoo.available():
         card = zoo.card(name)
-        assert card["geometry"]["n_points"] == 32 and card["geometry"]["n_bins"] == 256
+        n = card["geometry"]["n_points"]
+        assert n in (32, 64) and card["geometry"]["n_bins"] == 256
         assert "nlosnet train" in card["reproduce"] and card["test_table"]
         assert card["parameters"] < 5_000_000
         model = zoo.load(name)
-        assert model.family == card["family"]
+        assert model.family == card["family"] and model.geometry.n_points == n
         with torch.no_grad():
-            out = model(torch.poisson(torch.full((2, 256, 32, 32), 0.1)))
-        assert out.shape == (2, 3, 32, 32) and torch.isfinite(out).all()
+            out = model(torch.poisson(torch.full((2, 256, n, n), 0.1)))
+        assert out.shape == (2, 3, n, n) and torch.isfinite(out).all()
         g = model.geometry
         assert ((out[:, 0] >= g.z_min) & (out[:, 0] <= g.z_max)).all()
 
@@ -995,6 +996,21 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
     torch.testing.assert_close(model.state_dict(), ref.state_dict(), rtol=0, atol=0)
     with pytest.raises(ValueError, match="views"):
         shipping.ship(tmp_path / "run", "tiny", "by a test", views=3)
+    # the albedo gated by the mask's probability: eval only, the weights and the other
+    # maps unchanged
+    gated = load_checkpoint(shipping.ship(tmp_path / "run", "tiny", "by a test",
+                                          albedo_in_mask=True))
+    assert gated.albedo_in_mask and not ref.albedo_in_mask
+    tau = torch.poisson(torch.full((2, GEOM.n_bins, GEOM.n_points, GEOM.n_points), 0.5))
+    with torch.no_grad():
+        want, got = ref(tau), gated(tau)
+        torch.testing.assert_close(got[:, 0::2], want[:, 0::2])
+        torch.testing.assert_close(got[:, 1], want[:, 1] * torch.sigmoid(want[:, 2]))
+        assert (got[:, 1] < want[:, 1]).any()  # not trivially: some albedo is dimmed
+        gated.train(), ref.train()
+        torch.testing.assert_close(gated(tau), ref(tau))  # training never sees it
+    assert json.loads((tmp_path / "zoo" / "tiny.json").read_text())[
+        "config"]["model"]["options"]["albedo_in_mask"] is True
 
 
 @pytest.mark.parametrize("family", sorted(MODELS))
@@ -1074,6 +1090,26 @@ def test_fine_tuning_starts_from_the_given_weights_and_refuses_another_model(dat
         from train.config import check
 
         check({**cfg, "model": {**cfg["model"], "init": str(tmp_path / "none.pt")}})
+    # another scan density of the same wall, bins and volume: refused unless init_scan
+    import dataclasses
+
+    dense = dataclasses.replace(GEOM, n_points=2 * GEOM.n_points)
+    with pytest.raises(TrainConfigError, match="'model.init'.*geometry"):
+        init_weights(build_model("physics", dense, **FIXED), tuned, dense)
+    across = {**tuned, "model": {**tuned["model"], "init_scan": True}}
+    big = build_model("physics", dense, **FIXED)
+    init_weights(big, across, dense)
+    for k, v in big.state_dict().items():
+        torch.testing.assert_close(v, start[k], rtol=0, atol=0, msg=k)
+    out = big.eval()(torch.rand(1, GEOM.n_bins, dense.n_points, dense.n_points))
+    assert out.shape[-2:] == (dense.n_points, dense.n_points)
+    longer = dataclasses.replace(dense, n_bins=2 * GEOM.n_bins)  # the bins must still match
+    with pytest.raises(TrainConfigError, match="'model.init'.*geometry"):
+        init_weights(build_model("physics", longer, **FIXED), across, longer)
+    from train.config import check as check_cfg
+
+    with pytest.raises(TrainConfigError, match="'model.init_scan'"):
+        check_cfg({**cfg, "model": {**cfg["model"], "init_scan": "yes"}})
 
 
 def test_sensor_augment_makes_retroreflective_and_tailed_samples_reproducibly(data):

@@ -4,7 +4,10 @@ Keys::
 
     model:  family (unet | physics | unrolled), options (passed to the model), init (null,
             or a checkpoint to start from: fine-tuning; its family and options must be
-            these, ``views`` aside; a resumed run continues from its own checkpoint instead)
+            these, ``views`` aside; a resumed run continues from its own checkpoint instead),
+            init_scan (false; true: the checkpoint may have been trained on another scan
+            density of the same wall, bins and volume: a fully convolutional model's
+            weights carry over, e.g. from a 32 x 32 model to a 64 x 64 one)
     data:   train, val (a dataset file, or a list of files of one geometry), photons
             ([min, max] per scan point, drawn log-uniformly per sample and epoch from the
             clean transient; null: use the stored noisy one),
@@ -44,7 +47,7 @@ import copy
 from pathlib import Path
 
 DEFAULT = {
-    "model": {"family": "unet", "options": {}, "init": None},
+    "model": {"family": "unet", "options": {}, "init": None, "init_scan": False},
     "data": {"train": None, "val": None, "photons": [100.0, 1e5], "background": [0.0, 1.0],
              "flips": True, "transpose": False, "cache": 0, "tail_m": None,
              "tail_fraction": None, "retroreflective": 0.0, "empty_border": 0.0,
@@ -178,6 +181,9 @@ def check(cfg: dict) -> None:
     if isinstance(em, bool) or not isinstance(em, int) or em < 0 or (e > 0 and em < 1):
         raise TrainConfigError(f"config key 'data.empty_border_max': expected a whole number "
                                f"of scan points (>= 1 with data.empty_border), got {em!r}")
+    if not isinstance(cfg["model"].get("init_scan", False), bool):
+        raise TrainConfigError(f"config key 'model.init_scan': expected true or false, got "
+                               f"{cfg['model']['init_scan']!r}")
     init = cfg["model"].get("init")
     if init is not None and not Path(str(init)).is_file():
         raise TrainConfigError(f"config key 'model.init': {init}: no such checkpoint")

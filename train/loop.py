@@ -387,11 +387,15 @@ def _build_run(cfg: dict, geom) -> _Run:
     return _Run(model, opt, sched, epochs)
 
 
+INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask")  # set at shipping
+
+
 def init_weights(model: torch.nn.Module, cfg: dict, geom) -> str:
     """Fine-tuning: load ``model.init`` (a training checkpoint or a shipped ``.pt``, read
-    with ``weights_only=True``) into ``model``; its family, options (``views`` aside: an
-    inference setting) and geometry must be the run's. Returns the file's SHA-256, which
-    the run records."""
+    with ``weights_only=True``) into ``model``; its family, options (the inference
+    settings of :data:`INFERENCE_OPTIONS` aside) and geometry must be the run's
+    (``model.init_scan``: all but the number of scan points, for a fully convolutional
+    model). Returns the file's SHA-256, which the run records."""
     import hashlib
 
     from train.config import TrainConfigError
@@ -409,20 +413,27 @@ def init_weights(model: torch.nn.Module, cfg: dict, geom) -> str:
 
     def opts(o):
         return {k: v for k, v in (o.get("options") or {}).items()
-                if k not in ("views", "depth_window")}
+                if k not in INFERENCE_OPTIONS}
 
     if their["family"] != mine["family"] or opts(their) != opts(mine):
         raise TrainConfigError(f"config key 'model.init': {path} is a {their['family']} "
                                f"model with options {opts(their)}; this run builds "
                                f"{mine['family']} with {opts(mine)}")
     mine_geom = geom.to_dict()
+    if mine.get("init_scan"):  # another scan density of the same wall, bins and volume
+        their_geom = {k: v for k, v in their_geom.items() if k != "n_points"}
+        mine_geom = {k: v for k, v in mine_geom.items() if k != "n_points"}
     if set(their_geom) != set(mine_geom) or any(
             not (math.isclose(a, mine_geom[k], rel_tol=1e-9, abs_tol=1e-12)
                  if isinstance(a, float) else a == mine_geom[k])
             for k, a in their_geom.items()):
         raise TrainConfigError(f"config key 'model.init': {path} was trained at geometry "
                                f"{their_geom}, the training data are {geom.to_dict()}")
-    model.load_state_dict(state)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:  # e.g. a scan-dependent layer under model.init_scan
+        raise TrainConfigError(f"config key 'model.init': {path}: its weights do not fit "
+                               f"this run's model: {exc}") from None
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

@@ -25,18 +25,25 @@ ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 def ship(run, name: str, reproduce: str, test_table: str | None = None,
          onnx: bool = False, views: int | None = None,
-         depth_window: int | None = None) -> Path:
+         depth_window: int | None = None, albedo_in_mask: bool | None = None) -> Path:
     """``views``: ship the model averaging its maps over that many symmetries of the scan
     (``model.options.views``, set in the shipped config; the weights are the run's);
     ``depth_window``: likewise the slabs of its local soft argmax (0: the mean over all;
-    :class:`~nlosnet.models.unet.MapsHead`), chosen on validation. The card's ``config`` is
-    the shipped one and ``trained.options`` the run's own."""
+    :class:`~nlosnet.models.unet.MapsHead`), chosen on validation; ``albedo_in_mask``: the
+    albedo multiplied by the mask's probability at inference (physics family,
+    :class:`~nlosnet.models.physics.LCTNet`). The card's ``config`` is the shipped one and
+    ``trained.options`` the run's own."""
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
-    if views is not None or depth_window is not None:
+    if views is not None or depth_window is not None or albedo_in_mask is not None:
         cfg = json.loads(ck["config"])
         opts = cfg["model"].setdefault("options", {})
+        if albedo_in_mask is not None:
+            if cfg["model"]["family"] != "physics":
+                raise ValueError(f"albedo_in_mask: a physics-family option; {run} is a "
+                                 f"{cfg['model']['family']} model")
+            opts["albedo_in_mask"] = bool(albedo_in_mask)
         if views is not None:
             opts["views"] = check_views(views)
         if depth_window is not None:
@@ -96,10 +103,13 @@ def main() -> int:
     ap.add_argument("--depth-window", type=int,
                     help="slabs either side of the most likely one in the depth's soft "
                          "argmax (model.options.depth_window; 0: all; default: the run's)")
+    ap.add_argument("--albedo-in-mask", action="store_true", default=None,
+                    help="multiply the albedo by the mask's probability at inference "
+                         "(model.options.albedo_in_mask; physics family)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
     print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx, views=args.views,
-               depth_window=args.depth_window))
+               depth_window=args.depth_window, albedo_in_mask=args.albedo_in_mask))
     return 0
 
 

@@ -111,7 +111,11 @@ class LCTNet(nn.Module):
     have shortcuts (:class:`~nlosnet.models.unet.ResBlock`). ``views`` (1, 2, 4 or 8): in
     eval mode, the maps are the mean over that many symmetries of the scan
     (:func:`~nlosnet.models.unet.symmetric_mean`; the LCT runs once, the learned layers on
-    every view); training always runs one view.
+    every view); training always runs one view. ``albedo_in_mask``: in eval mode the albedo
+    is multiplied by the mask's probability (the sigmoid of its logit), so that the albedo
+    image is dark where the model sees no surface; the albedo is trained on the true mask
+    only (docs/concepts.md, depth from a model), so outside the mask it is otherwise
+    unconstrained. Inference settings, like ``views``: training never sees them.
     """
 
     family = "physics"
@@ -120,9 +124,10 @@ class LCTNet(nn.Module):
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
                  counts_binning: int = 1, residual: bool = False, views: int = 1,
-                 depth_window: int = 0):
+                 depth_window: int = 0, albedo_in_mask: bool = False):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
+        self.albedo_in_mask = bool(albedo_in_mask)
         self.views = check_views(views)
         self.binning = int(time_binning)
         self.front_binning = int(counts_binning)
@@ -184,8 +189,12 @@ class LCTNet(nn.Module):
         return self._learned(profile, bright, x, [])
 
     def _learned(self, profile, bright, x, extra: list) -> torch.Tensor:
-        return symmetric_mean(self._maps, [profile, bright, x, *extra],
+        maps = symmetric_mean(self._maps, [profile, bright, x, *extra],
                               1 if self.training else self.views)
+        if self.albedo_in_mask and not self.training:
+            maps = torch.cat([maps[:, :1], maps[:, 1:2] * torch.sigmoid(maps[:, 2:3]),
+                              maps[:, 2:]], 1)
+        return maps
 
     def _maps(self, profile, bright, x, *extra) -> torch.Tensor:
         raw = self.net(torch.cat([profile, bright, *extra, self.encode(x)], 1))
