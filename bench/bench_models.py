@@ -123,7 +123,7 @@ def main() -> int:
 
     from nlosnet.infer import infer_capture
     from nlosnet.io.nlosnet_h5 import DatasetFile
-    from nlosnet.models import CheckpointModel, load_checkpoint
+    from nlosnet.models import CheckpointModel
     from nlosnet.reconstruct import reconstruct_capture
 
     torch.set_num_threads(2)
@@ -139,13 +139,12 @@ def main() -> int:
         gt_d, gt_m, gt_a = h5["depth"][:n], h5["mask"][:n], h5["albedo"][:n]
         specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
     held = [any(o["shape"] in held_fams for o in s["objects"]) for s in specs]
-    models = {Path(p).parent.name + "/" + Path(p).name: load_checkpoint(p) for p in args.model}
+    loaded = {Path(p).parent.name + "/" + Path(p).name: CheckpointModel(p) for p in args.model}
+    models = {name: c.model for name, c in loaded.items()}
     # a model trained at another geometry (e.g. a 32 x 32 model on a 64 x 64 set) runs on
     # each capture as nlosnet infer fits it (block sums, rescaling) and its maps go back
     # to the set's grid
-    served = {name: CheckpointModel(p) for (name, m), p in zip(models.items(), args.model,
-                                                                strict=True)
-              if m.geometry.to_dict() != set_geom}
+    served = {name: c for name, c in loaded.items() if c.geometry.to_dict() != set_geom}
     results, accs = {}, {}
     for level in args.levels:
         photons, background = LEVELS[level]

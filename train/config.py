@@ -4,7 +4,9 @@ Keys::
 
     model:  family (unet | physics | unrolled), options (passed to the model), init (null,
             or a checkpoint to start from: fine-tuning; its family and options must be
-            these, ``views`` aside; a resumed run continues from its own checkpoint instead),
+            these, the inference settings aside (``views``, ``depth_window``,
+            ``albedo_in_mask``: :data:`train.loop.INFERENCE_OPTIONS`); a resumed run
+            continues from its own checkpoint instead),
             init_scan (false; true: the checkpoint may have been trained on another scan
             density of the same wall, bins and volume: a fully convolutional model's
             weights carry over, e.g. from a 32 x 32 model to a 64 x 64 one)

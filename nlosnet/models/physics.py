@@ -114,8 +114,8 @@ class LCTNet(nn.Module):
     every view); training always runs one view. ``albedo_in_mask``: in eval mode the albedo
     is multiplied by the mask's probability (the sigmoid of its logit), so that the albedo
     image is dark where the model sees no surface; the albedo is trained on the true mask
-    only (docs/concepts.md, depth from a model), so outside the mask it is otherwise
-    unconstrained. Inference settings, like ``views``: training never sees them.
+    only, so outside the mask it is otherwise unconstrained (docs/concepts.md, "Albedo from
+    a model"). Inference settings, like ``views``: training never sees them.
     """
 
     family = "physics"
