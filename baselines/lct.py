@@ -245,17 +245,19 @@ class LCT(LinearOperator, nn.Module):
         self.impl = impl
         return self
 
-    def _spectrum(self, kind: str, rdt: torch.dtype, device) -> torch.Tensor:
+    def _spectrum(self, kind: str, rdt: torch.dtype, device, half: int = 2) -> torch.Tensor:
         """The kernel's (``'kernel'``, ``'adjoint'``) or the filter's (``'filter'``) spectrum
-        in the input's precision: complex64 for float32 input, complex128 for float64."""
-        key = (kind, rdt, str(device))
+        in the input's precision: complex64 for float32 input, complex128 for float64.
+        ``half``: the axis of the padded grid ``(v, y, x)`` kept as a half spectrum (2, as
+        ``torch.fft.rfftn``; 0 for :meth:`_matmul_apply` along v)."""
+        key = (kind, rdt, str(device), half)
         if key not in self._spectra:
             mv, iy, ix = (t.to(device) for t in self._cone)
             psf = torch.zeros(self.pad, dtype=rdt, device=device)
             psf.index_put_((mv, iy, ix), torch.ones(mv.numel(), dtype=rdt, device=device),
                            accumulate=True)
             psf = psf / psf.norm()
-            kf = torch.fft.rfftn(psf)
+            kf = torch.fft.rfftn(psf, dim=(1, 2, 0) if half == 0 else (0, 1, 2))
             del psf
             if kind == "kernel":
                 spec = kf
@@ -275,23 +277,43 @@ class LCT(LinearOperator, nn.Module):
     def _dense_get(self, name: str, dt: torch.dtype, device) -> torch.Tensor:
         key = (name, dt, str(device))
         if key not in self._dense:
-            if name.startswith("spec_"):  # (Lv, Ly Kx) real and imaginary parts
-                spec = self._spectrum(name[5:], dt, device).reshape(self.pad[0], -1)
+            if name.startswith("spec"):  # spec_K: (Lv, Ly Kx); specv_K: (Kv, Ly, Lx)
+                half, kind = (0, name[6:]) if name.startswith("specv_") else (2, name[5:])
+                spec = self._spectrum(kind, dt, device, half)
+                spec = spec.reshape(self.pad[0], -1) if half == 2 else spec
                 self._dense[key] = (spec.real, spec.imag)
-            elif name.startswith("dft_"):
-                axis = int(name[4:])
+            elif name.startswith("dft"):  # dft{r,c}_AXIS: a real or a complex DFT
+                axis = int(name[5:])
                 n = (self.m, *self.hw)[axis]
-                mats = dft_matrices(n, self.pad[axis], real=axis == 2)
+                mats = dft_matrices(n, self.pad[axis], real=name[3] == "r")
                 self._dense[key] = {k: v.to(dtype=dt, device=device) for k, v in mats.items()}
             else:
                 self._dense[key] = getattr(self, name).to_dense().to(dtype=dt, device=device)
         return self._dense[key]
 
-    def _matmul_apply(self, x: torch.Tensor, kind: str) -> torch.Tensor:
-        """:meth:`_fft_apply` as real matrix products: DFT along x (half spectrum), y and v,
-        the spectrum, and the inverse DFTs cropped to the unpadded grid."""
+    @property
+    def half_axis(self) -> int:
+        """The axis of the padded grid ``(v, y, x)`` that :meth:`_matmul_apply` keeps as a
+        half spectrum: x (2) or v (0), whichever makes fewer multiplications. Dense DFTs cost
+        the product of an axis's input and output lengths, so the axis that is transformed
+        first as a real signal should be the one whose complex transform would cost most:
+        v when the squared-distance grid is long next to the wall's grid (a fine LCT), x
+        otherwise."""
+        (lv, ly, lx), (m, (h, w)) = self.pad, (self.m, self.hw)
+        kx, kv = lx // 2 + 1, lv // 2 + 1
+        along_x = m * h * w * kx + 2 * m * ly * h * kx + 2 * lv * m * ly * kx
+        along_v = kv * m * h * w + 2 * kv * ly * h * w + 2 * kv * ly * w * lx
+        return 0 if along_v < along_x else 2
+
+    def _matmul_apply(self, x: torch.Tensor, kind: str, half: int | None = None) -> torch.Tensor:
+        """:meth:`_fft_apply` as real matrix products: DFTs along the three axes (one of them,
+        ``half``, default :attr:`half_axis`, as a half spectrum of a real signal), the
+        spectrum, and the inverse DFTs cropped to the unpadded grid."""
+        if (self.half_axis if half is None else half) == 0:
+            return self._matmul_apply_v(x, kind)
         dt, dev = x.dtype, x.device
-        fv, fy, fx = (self._dense_get(f"dft_{a}", dt, dev) for a in range(3))
+        fv, fy, fx = (self._dense_get(f"dft{'r' if a == 2 else 'c'}_{a}", dt, dev)
+                      for a in range(3))
         sr, si = self._dense_get(f"spec_{kind}", dt, dev)
         m = self.m  # batch reshapes use -1: no shape ops in an export
         ly, kx = self.pad[1], fx["c"].shape[0]
@@ -308,6 +330,28 @@ class LCT(LinearOperator, nn.Module):
         rr = fy["gc"] @ qr - fy["gs"] @ qi  # (B, M, H, Kx)
         ri = fy["gc"] @ qi + fy["gs"] @ qr
         return rr @ fx["gc"].T + ri @ fx["gs"].T  # (B, M, H, W)
+
+    def _matmul_apply_v(self, x: torch.Tensor, kind: str) -> torch.Tensor:
+        """:meth:`_matmul_apply` with v as the half-spectrum axis: the real DFT along v
+        first, complex DFTs along y and x, and the real inverse along v last."""
+        dt, dev = x.dtype, x.device
+        fv, fy, fx = (self._dense_get(f"dft{'r' if a == 0 else 'c'}_{a}", dt, dev)
+                      for a in range(3))
+        sr, si = self._dense_get(f"specv_{kind}", dt, dev)  # (Kv, Ly, Lx)
+        (h, w), m, kv = self.hw, self.m, fv["c"].shape[0]
+        flat = x.reshape(-1, m, h * w)
+        ar = (fv["c"] @ flat).reshape(-1, kv, h, w)  # (B, Kv, H, W)
+        ai = (fv["s"] @ flat).reshape(-1, kv, h, w)
+        br = fy["c"] @ ar - fy["s"] @ ai  # (B, Kv, Ly, W)
+        bi = fy["c"] @ ai + fy["s"] @ ar
+        cr = br @ fx["c"].T - bi @ fx["s"].T  # (B, Kv, Ly, Lx)
+        ci = br @ fx["s"].T + bi @ fx["c"].T
+        pr, pi = cr * sr - ci * si, cr * si + ci * sr
+        qr = pr @ fx["gc"].T - pi @ fx["gs"].T  # (B, Kv, Ly, W)
+        qi = pr @ fx["gs"].T + pi @ fx["gc"].T
+        rr = (fy["gc"] @ qr - fy["gs"] @ qi).reshape(-1, kv, h * w)  # (B, Kv, H W)
+        ri = (fy["gc"] @ qi + fy["gs"] @ qr).reshape(-1, kv, h * w)
+        return (fv["gc"] @ rr + fv["gs"] @ ri).reshape(-1, m, h, w)  # (B, M, H, W)
 
     def _fft_apply(self, x: torch.Tensor, kind: str) -> torch.Tensor:
         """``(B, M, H, W)`` -> same, multiplied by a spectrum on the padded grid."""
@@ -357,9 +401,14 @@ class LCT(LinearOperator, nn.Module):
         convolution (the data of :class:`~baselines.iterative_methods.LightConeOperator`)."""
         return self._mat("resample", self._window(self.scan.check(tau)))
 
+    def forward_v(self, tau: torch.Tensor) -> torch.Tensor:
+        """The reconstruction on the squared-distance grid :attr:`v_centres`, ``(B, T, H,
+        W) -> (B, M, H, W)``, before it is resampled onto the depth planes :attr:`z`
+        (``forward`` is that resampling of it): its own samples, equally spaced in ``d^2``."""
+        return self._fft_apply(self.resampled(tau), "filter")
+
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
-        g = self._fft_apply(self.resampled(tau), "filter")
-        return self._mat("unresample", g)
+        return self._mat("unresample", self.forward_v(tau))
 
 
 def lct(tau: torch.Tensor, scan: Scan, z_range=None, **kwargs) -> torch.Tensor:

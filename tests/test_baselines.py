@@ -220,7 +220,8 @@ def test_lct_matmul_form_equals_the_fft_form(dtype, tol, grid):
     """impl='matmul' (dense matrices only, what ONNX export uses) is the same operator:
     forward, A, A_adjoint and the bare spectrum products (what the iterative solvers call)
     agree with the FFT form to rounding, with odd and with even padded lengths along v and
-    across the wall, and A / A_adjoint stay exact adjoints; gradients flow."""
+    across the wall, with either x or v as the half-spectrum axis, and A / A_adjoint stay
+    exact adjoints; gradients flow."""
     n, n_bins, dt, oversample = grid
     scan = make_scan("confocal", n=n, n_bins=n_bins, dt=dt)
     a = LCT(scan, (0.2, 0.8), oversample=oversample)
@@ -232,8 +233,8 @@ def test_lct_matmul_form_equals_the_fft_form(dtype, tol, grid):
     y = torch.rand(2, a.k1 - a.k0, n, n, generator=g, dtype=dtype)
     v = torch.rand(2, a.m, n, n, generator=g, dtype=dtype)
     cases = [(a, b, tau), (a.A, b.A, x), (a.A_adjoint, b.A_adjoint, y)]
-    cases += [(lambda u, k=k: a._fft_apply(u, k), lambda u, k=k: b._fft_apply(u, k), v)
-              for k in ("kernel", "adjoint", "filter")]
+    cases += [(lambda u, k=k: a._fft_apply(u, k), lambda u, k=k, h=h: b._matmul_apply(u, k, h),
+               v) for k in ("kernel", "adjoint", "filter") for h in (0, 2)]
     for fa, fb, u in cases:
         ra, rb = fa(u), fb(u)
         assert rb.dtype == dtype and rb.shape == ra.shape

@@ -72,13 +72,14 @@ def test_the_check_set_renders_to_a_dataset_with_its_stated_depths(tmp_path):
 
 
 # Each shipped model's mean depth bias (mm, estimate - truth on the true mask) on the check
-# set's fronto-parallel planes, and its RMSE over the LCT's on the same render, must stay
-# within what it had when shipped (docs/model_card.md, noise-free at 0.40-1.00 m: the
-# default -1.7, +1.0, -0.6, +4.3, +7.3 mm, RMSE up to 4.9 mm over the LCT's; the broad
-# model -1.3, -2.7, -0.5, 0.0, +1.9 mm, up to 0.8 mm over; the 64 x 64 model, rendered at
-# 64 x 64, +6.3, +2.1, -0.3, +3.2, +4.4 mm, up to 17.7 mm over: the edges of the near
-# plane). The aim is +-2 mm and 1 mm over the LCT; these bounds catch a regression.
-PLANE_BOUNDS = {"physics_confocal32": (8.0, 6.0), "physics_confocal32_broad": (3.5, 1.5),
+# set's fronto-parallel planes, and its RMSE over the LCT's on the same render (noise-free,
+# 0.40-1.00 m; docs/model_card.md). The 32 x 32 models, whose depth is refined at the LCT's
+# peak (refine: 0.04; docs/concepts.md), are held to the aim itself: +-2 mm and at most 1 mm
+# over the LCT (they have -2.0, -0.2, +0.1, +0.1, +0.1 mm, RMSE 0.2-2.1 mm against the
+# LCT's 2.5). The 64 x 64 model, unrefined and rendered at 64 x 64 (+6.3, +2.1, -0.3, +3.2,
+# +4.4 mm, up to 17.7 mm over: the edges of the near plane), to what it had when shipped:
+# a regression guard.
+PLANE_BOUNDS = {"physics_confocal32": (2.0, 1.0), "physics_confocal32_broad": (2.0, 1.0),
                 "physics_confocal64": (8.0, 19.0)}
 PLANES = ("plane_0.40", "plane_0.55", "plane_0.70", "plane_0.85", "plane_1.00")
 

@@ -7,6 +7,7 @@ needs no Mitsuba and runs in well under a minute.
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -1011,6 +1012,23 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
         torch.testing.assert_close(gated(tau), ref(tau))  # training never sees it
     assert json.loads((tmp_path / "zoo" / "tiny.json").read_text())[
         "config"]["model"]["options"]["albedo_in_mask"] is True
+    # shipped again from the zoo alone (the run's folder gone): other inference settings,
+    # the same weights and record
+    before = json.loads((tmp_path / "zoo" / "tiny.json").read_text())
+    shutil.rmtree(tmp_path / "run")
+    again = load_checkpoint(shipping.reship("tiny", refine=0.04))
+    assert again.refiner is not None and again.refiner.window == 0.04 and again.albedo_in_mask
+    torch.testing.assert_close(again.state_dict(), ref.state_dict(), rtol=0, atol=0)
+    after = json.loads((tmp_path / "zoo" / "tiny.json").read_text())
+    assert after["config"]["model"]["options"]["refine"] == 0.04
+    assert {k: v for k, v in after.items() if k != "config"} == {
+        k: v for k, v in before.items() if k != "config"}
+    with torch.no_grad():
+        torch.testing.assert_close(again(tau)[:, 1:], gated.eval()(tau)[:, 1:])  # depth moves
+    with pytest.raises(ValueError, match="refine"):
+        shipping.reship("tiny", refine=-1.0)
+    with pytest.raises(FileNotFoundError, match="no shipped model"):
+        shipping.reship("nothing_here", refine=0.04)
 
 
 @pytest.mark.parametrize("family", sorted(MODELS))

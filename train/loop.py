@@ -387,7 +387,7 @@ def _build_run(cfg: dict, geom) -> _Run:
     return _Run(model, opt, sched, epochs)
 
 
-INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask")  # set at shipping
+INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask", "refine")  # set at shipping
 
 
 def init_weights(model: torch.nn.Module, cfg: dict, geom) -> str:

@@ -6,6 +6,8 @@ optimizer state; loadable with ``torch.load(..., weights_only=True)``) and ``NAM
 reproduce it). :func:`nlosnet.zoo.load` reads them back. With ``--onnx`` (the default model
 ships this way) it also exports ``NAME.onnx`` + ``NAME.onnx.json``
 (:func:`nlosnet.export.export_onnx`), which ``nlosnet infer`` and the demo run without torch.
+``python -m train.ship --zoo NAME --refine 0.04 --onnx`` ships a shipped model again with
+other inference settings (:func:`reship`).
 """
 
 from __future__ import annotations
@@ -23,34 +25,45 @@ from train.loop import _atomic_bytes, save_torch
 ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 
+def _set_options(ck: dict, source, views=None, depth_window=None, albedo_in_mask=None,
+                 refine=None) -> str:
+    """The checkpoint's config (JSON) with the inference settings given (not None) set in
+    ``model.options``, each checked; ``source`` names the checkpoint in errors."""
+    cfg = json.loads(ck["config"])
+    opts = cfg["model"].setdefault("options", {})
+    if (albedo_in_mask is not None or refine is not None) and cfg["model"]["family"] != "physics":
+        raise ValueError(f"albedo_in_mask, refine: physics-family options; {source} is a "
+                         f"{cfg['model']['family']} model")
+    if albedo_in_mask is not None:
+        opts["albedo_in_mask"] = bool(albedo_in_mask)
+    if refine is not None:
+        if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not refine >= 0:
+            raise ValueError(f"refine: expected a depth window >= 0 m (0 = off), got "
+                             f"{refine!r}")
+        opts["refine"] = float(refine)
+    if views is not None:
+        opts["views"] = check_views(views)
+    if depth_window is not None:
+        opts["depth_window"] = check_window(depth_window, 1)  # the build checks slabs
+    return json.dumps(cfg)
+
+
 def ship(run, name: str, reproduce: str, test_table: str | None = None,
          onnx: bool = False, views: int | None = None,
-         depth_window: int | None = None, albedo_in_mask: bool | None = None) -> Path:
+         depth_window: int | None = None, albedo_in_mask: bool | None = None,
+         refine: float | None = None) -> Path:
     """``views``: ship the model averaging its maps over that many symmetries of the scan
     (``model.options.views``, set in the shipped config; the weights are the run's);
     ``depth_window``: likewise the slabs of its local soft argmax (0: the mean over all;
     :class:`~nlosnet.models.unet.MapsHead`), chosen on validation; ``albedo_in_mask``: the
-    albedo multiplied by the mask's probability at inference (physics family,
+    albedo multiplied by the mask's probability at inference and ``refine``: the depth moved
+    to the LCT's peak within that many metres (physics family,
     :class:`~nlosnet.models.physics.LCTNet`). The card's ``config`` is the shipped one and
     ``trained.options`` the run's own."""
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
-    if views is not None or depth_window is not None or albedo_in_mask is not None:
-        cfg = json.loads(ck["config"])
-        opts = cfg["model"].setdefault("options", {})
-        if albedo_in_mask is not None:
-            if cfg["model"]["family"] != "physics":
-                raise ValueError(f"albedo_in_mask: a physics-family option; {run} is a "
-                                 f"{cfg['model']['family']} model")
-            opts["albedo_in_mask"] = bool(albedo_in_mask)
-        if views is not None:
-            opts["views"] = check_views(views)
-        if depth_window is not None:
-            opts["depth_window"] = check_window(depth_window, 1)  # the build checks slabs
-        slim["config"] = json.dumps(cfg)
-    ZOO.mkdir(parents=True, exist_ok=True)
-    save_torch(ZOO / f"{name}.pt", slim)
+    slim["config"] = _set_options(ck, run, views, depth_window, albedo_in_mask, refine)
     side = json.loads((run / "best.json").read_text())
     with open(run / "metrics.csv") as fh:
         curve = list(csv.DictReader(fh))
@@ -58,8 +71,34 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
             "config": json.loads(slim["config"]), "trained": side, "curve": curve,
             "reproduce": reproduce, "test_table": test_table,
             "parameters": int(sum(v.numel() for v in ck["model"].values()))}
+    return _write(name, slim, card, onnx)
+
+
+def reship(name: str, test_table: str | None = None, onnx: bool = False,
+           views: int | None = None, depth_window: int | None = None,
+           albedo_in_mask: bool | None = None, refine: float | None = None) -> Path:
+    """A shipped model shipped again with other inference settings (as :func:`ship`): its
+    weights, training record, curve and recipe unchanged, its config's options and (when
+    given) its test table replaced. For settings chosen after the run's folder is gone
+    (runs are regenerated, not kept)."""
+    pt, card_path = ZOO / f"{name}.pt", ZOO / f"{name}.json"
+    if not pt.exists() or not card_path.exists():
+        raise FileNotFoundError(f"{pt}: no shipped model of that name (nlosnet/zoo)")
+    ck = torch.load(pt, weights_only=True, map_location="cpu")
+    slim = dict(ck)
+    slim["config"] = _set_options(ck, pt, views, depth_window, albedo_in_mask, refine)
+    card = json.loads(card_path.read_text())
+    card["config"] = json.loads(slim["config"])
+    if test_table is not None:
+        card["test_table"] = test_table
+    return _write(name, slim, card, onnx)
+
+
+def _write(name: str, slim: dict, card: dict, onnx: bool) -> Path:
+    ZOO.mkdir(parents=True, exist_ok=True)
+    save_torch(ZOO / f"{name}.pt", slim)
     _atomic_bytes(ZOO / f"{name}.json", json.dumps(card, indent=1).encode())
-    _curve_figure(ZOO / f"{name}_curve.png", curve, name)
+    _curve_figure(ZOO / f"{name}_curve.png", card["curve"], name)
     if onnx:
         from nlosnet.export import export_onnx
 
@@ -92,9 +131,12 @@ def _curve_figure(path: Path, curve: list[dict], name: str) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("run")
-    ap.add_argument("--name", required=True)
-    ap.add_argument("--reproduce", required=True, help="the commands that made the run")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("run", nargs="?", help="the training run's folder")
+    src.add_argument("--zoo", metavar="NAME", help="ship the shipped model NAME again with "
+                     "the inference settings given (its run's folder need not exist)")
+    ap.add_argument("--name", help="the shipped name (required with RUN)")
+    ap.add_argument("--reproduce", help="the commands that made the run (required with RUN)")
     ap.add_argument("--test-table", help="a file with the held-out table to embed")
     ap.add_argument("--onnx", action="store_true", help="also export NAME.onnx (+ .json)")
     ap.add_argument("--views", type=int, choices=VIEWS,
@@ -106,10 +148,19 @@ def main() -> int:
     ap.add_argument("--albedo-in-mask", action="store_true", default=None,
                     help="multiply the albedo by the mask's probability at inference "
                          "(model.options.albedo_in_mask; physics family)")
+    ap.add_argument("--refine", type=float, metavar="M",
+                    help="move each flat pixel's depth to the LCT's peak within M metres "
+                         "(model.options.refine; 0: off; physics family)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
-    print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx, views=args.views,
-               depth_window=args.depth_window, albedo_in_mask=args.albedo_in_mask))
+    opts = dict(views=args.views, depth_window=args.depth_window,
+                albedo_in_mask=args.albedo_in_mask, refine=args.refine)
+    if args.zoo:
+        print(reship(args.zoo, table, onnx=args.onnx, **opts))
+        return 0
+    if not args.name or not args.reproduce:
+        ap.error("RUN needs --name and --reproduce")
+    print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx, **opts))
     return 0
 
 

@@ -60,6 +60,18 @@ def _binned_lct(g: CaptureGeometry, binning: int, planes: int, **kwargs):
     return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
 
 
+def _refiner(g: CaptureGeometry, refine):
+    """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`),
+    or None for 0; a ValueError naming the option otherwise."""
+    if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not refine >= 0:
+        raise ValueError(f"refine: expected a depth window >= 0 m (0 = off), got {refine!r}")
+    if not refine:
+        return None
+    from nlosnet.models.refine import PeakRefine
+
+    return PeakRefine(g, window=float(refine))
+
+
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
     b = v.shape[0]
     return v / v.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, *([1] * (v.ndim - 1)))
@@ -115,7 +127,12 @@ class LCTNet(nn.Module):
     is multiplied by the mask's probability (the sigmoid of its logit), so that the albedo
     image is dark where the model sees no surface; the albedo is trained on the true mask
     only, so outside the mask it is otherwise unconstrained (docs/concepts.md, "Albedo from
-    a model"). Inference settings, like ``views``: training never sees them.
+    a model"). ``refine = w > 0``: in eval mode each pixel's depth moves to the peak of a
+    finer LCT of the full-resolution transient within ``w`` m of the model's depth, where
+    the refined depth map is flat (:class:`~nlosnet.models.refine.PeakRefine`; docs/concepts.md,
+    "Depth refined at the LCT's peak"). Inference settings, like ``views``: training never
+    sees them (:meth:`forward_prepared` does not refine: it has no full-resolution
+    transient).
     """
 
     family = "physics"
@@ -124,9 +141,10 @@ class LCTNet(nn.Module):
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
                  counts_binning: int = 1, residual: bool = False, views: int = 1,
-                 depth_window: int = 0, albedo_in_mask: bool = False):
+                 depth_window: int = 0, albedo_in_mask: bool = False, refine: float = 0.0):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
+        self.refiner = _refiner(geometry, refine)
         self.albedo_in_mask = bool(albedo_in_mask)
         self.views = check_views(views)
         self.binning = int(time_binning)
@@ -208,7 +226,10 @@ class LCTNet(nn.Module):
             f = self.embed(bin_mean(x, self.sums_per_lct_bin))  # (B, F, T', H, W)
             vol = self.lct(f.reshape(b * self.features, -1, h, w))
             extra.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
-        return self._learned(profile, bright, x, extra)
+        maps = self._learned(profile, bright, x, extra)
+        if self.refiner is None or self.training:
+            return maps
+        return torch.cat([self.refiner(maps[:, :1], tau), maps[:, 1:]], 1)
 
 
 class UnrolledLCT(nn.Module):

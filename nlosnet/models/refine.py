@@ -1,0 +1,155 @@
+"""Depth refined at the peak of a finer light-cone transform near a model's own depth.
+
+A model's depth is a soft argmax over its depth slabs (:class:`~nlosnet.models.unet.
+MapsHead`), and its sub-slab position is whatever the softmax weights average to: on
+fronto-parallel planes the shipped models come back a few millimetres deep, where the LCT
+of the same transient peaks at the right depth (docs/concepts.md, "Depth refined at the
+LCT's peak"). :func:`local_peak_depth` moves each pixel's depth to the peak of a depth
+profile among the planes within a window of the model's own depth (a three-point parabola
+through the best plane and its neighbours), so the model picks the surface and the physics
+places it; :class:`PeakRefine` computes that profile with a finer LCT (O'Toole, Lindell and
+Wetzstein, "Confocal non-line-of-sight imaging based on the light-cone transform", Nature
+555, 2018) than the model's own.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from nlosnet.geometry import CaptureGeometry
+from nlosnet.models.normalise import bin_mean, early_bins, scale_counts, subtract_background
+
+
+def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
+                     window: float) -> torch.Tensor:
+    """Each pixel's depth moved to the peak of ``volume`` within ``window`` of it.
+
+    Parameters
+    ----------
+    depth : torch.Tensor
+        ``(B, 1, H, W)`` depths (m), ``> 0``.
+    volume : torch.Tensor
+        ``(B, K, H, W)``, ``>= 0``: each pixel's profile on the cells ``v``.
+    v : torch.Tensor
+        ``(K,)`` equally spaced cell centres in squared depth ``d^2`` (m^2), ``K >= 3``:
+        the light-cone transform's own grid (:attr:`baselines.lct.LCT.v_centres`).
+    window : float
+        Depth (m) either side of ``depth`` in which the peak is looked for.
+
+    Returns
+    -------
+    torch.Tensor
+        ``(B, 1, H, W)``: the depth of the largest value among the cells within the window,
+        moved by the vertex of the parabola through it and its two neighbours (at most half a
+        cell), the parabola fitted in ``d^2`` where the cells are equally spaced. Where the
+        best cell is at either end of ``v`` or the parabola opens upwards, that cell's depth;
+        where no cell of the window holds a positive value, ``depth`` itself.
+    """
+    k = volume.shape[1]
+    if v.numel() != k or k < 3:
+        raise ValueError(f"v: expected {k} >= 3 cells (the volume's), got {v.numel()}")
+    if not window > 0:
+        raise ValueError(f"window: expected > 0 m, got {window}")
+    v = v.to(depth.dtype)
+    v0, dv = v[0], v[1] - v[0]
+    d_hi = float(v[-1].sqrt()) + window  # the widest the window gets, in cells
+    half = max(1, int(math.ceil(2 * d_hi * window / float(dv))))
+    near = torch.round((depth * depth - v0) / dv).clamp(0, k - 1).long()  # (B, 1, H, W)
+    offs = torch.arange(-half, half + 1, device=depth.device).view(1, -1, 1, 1)
+    cand = (near + offs).clamp(0, k - 1)  # (B, 2 half + 1, H, W)
+    inside = (v[cand].clamp_min(0).sqrt() - depth).abs() <= window
+    vals = torch.where(inside, volume.gather(1, cand), -1.0)
+    best = cand.gather(1, vals.argmax(1, keepdim=True))
+    below = volume.gather(1, (best - 1).clamp_min(0))
+    peak = volume.gather(1, best)
+    above = volume.gather(1, (best + 1).clamp_max(k - 1))
+    curv = below - 2 * peak + above
+    inner = (best > 0) & (best < k - 1) & (curv < 0)
+    shift = torch.where(inner, 0.5 * (below - above) / torch.where(inner, curv, -1.0), 0.0)
+    v_peak = v0 + (best.to(depth.dtype) + shift.clamp(-0.5, 0.5)) * dv
+    return torch.where(peak > 0, v_peak.clamp_min(0).sqrt(), depth)
+
+
+def depth_slope(depth: torch.Tensor, pitch: float) -> torch.Tensor:
+    """How steep a depth map is at each pixel, next to its flatter side: ``(B, 1, H, W) ->
+    (B, 1, H, W)``, along each wall axis the smaller of the two one-sided differences with
+    the neighbours (the one there is at the scan's border), the larger of the two axes, over
+    the scan pitch ``pitch`` (m). 0 for a surface parallel to the wall, its edges included
+    (a pixel at the edge of a flat plane has a flat side), ``tan(a)`` on a plane tilted by
+    ``a``."""
+    def steep(dx: torch.Tensor, dim: int) -> torch.Tensor:  # (W - 1) diffs -> (W) pixels
+        first, last = dx.narrow(dim, 0, 1), dx.narrow(dim, dx.shape[dim] - 1, 1)
+        before, after = torch.cat([first, dx], dim), torch.cat([dx, last], dim)
+        return torch.minimum(before.abs(), after.abs())
+
+    gx = steep(depth[..., 1:] - depth[..., :-1], -1)
+    gy = steep(depth[..., 1:, :] - depth[..., :-1, :], -2)
+    return torch.maximum(gx, gy) / pitch
+
+
+class PeakRefine(nn.Module):
+    """A model's depth refined at the peak of a finer LCT near it (:func:`local_peak_depth`).
+
+    ``forward(depth (B, 1, H, W), tau (B, T, H, W)) -> (B, 1, H, W)``. The transient's
+    background (its first bins, as the models measure it) is subtracted, ``time_binning``
+    bins and ``lateral`` x ``lateral`` scan points are averaged, and the Wiener LCT
+    (:class:`baselines.lct.LCT`, ``oversample`` cells per bin along its squared-distance
+    axis) gives the magnitude of the volume on its own grid (:meth:`~baselines.lct.LCT.
+    forward_v`), each block's profile standing for its points. Each pixel's depth moves to
+    that profile's peak within ``window`` (m) of the model's depth, and the move is kept
+    where the refined depth map is flat (:func:`depth_slope` at most ``max_slope``): the LCT
+    places a surface parallel to the wall at the bin floor, while on a tilted or curved
+    surface, seen through the wall's limited aperture, its peak lies off the surface by up to
+    a few centimetres, where a model trained on such surfaces does better. Parameter-free: a
+    model option at inference (``LCTNet(refine=window)``), never seen in training.
+
+    The defaults and why (docs/concepts.md, "Depth refined at the LCT's peak"): 2-bin sums
+    with 2 cells per bin (the grid is uniform in ``d^2``, so with one cell per bin of 2 cm
+    a cell spans 1.6 cm of depth at 0.4 m and near planes come back up to 5 mm short; the
+    model's own 4-bin LCT leaves up to 4 mm), a 2 cm window (the models' depth on planes is
+    off by up to about 1.6 cm) and a slope bound of 0.1.
+    """
+
+    def __init__(self, geometry: CaptureGeometry, window: float = 0.04,
+                 time_binning: int = 2, oversample: float = 2.0, lateral: int = 1,
+                 snr: float = 10.0, max_slope: float = 0.05):
+        super().__init__()
+        from baselines.geometry import Scan
+        from baselines.lct import LCT
+
+        g = geometry
+        self.window, self.binning, self.lateral = float(window), int(time_binning), int(lateral)
+        if not self.window > 0:
+            raise ValueError(f"refine: expected a window > 0 m, got {window}")
+        if self.binning < 1 or g.n_bins % self.binning:
+            raise ValueError(f"refine time_binning: {time_binning} does not divide "
+                             f"n_bins = {g.n_bins}")
+        if self.lateral < 1 or g.n_points % self.lateral:
+            raise ValueError(f"refine lateral: {lateral} does not divide the scan's "
+                             f"{g.n_points} points")
+        scan = Scan.confocal_wall(g.wall_size, g.n_points // self.lateral,
+                                  g.n_bins // self.binning, g.delta_t * self.binning,
+                                  g.t_start)
+        self.lct = LCT(scan, (g.z_min, g.z_max), z=torch.tensor([g.z_min, g.z_max]),
+                       snr=snr, oversample=oversample)  # its depth planes go unused
+        self.k_bg = early_bins(g)
+        self.max_slope, self.pitch = float(max_slope), g.wall_size / g.n_points
+
+    def profile(self, tau: torch.Tensor) -> torch.Tensor:
+        """``(B, T, H, W) -> (B, M, H, W)``: the magnitude of the LCT volume on its grid
+        :attr:`baselines.lct.LCT.v_centres` (each block of ``lateral`` x ``lateral`` points
+        given its block's profile)."""
+        x = bin_mean(scale_counts(subtract_background(tau, self.k_bg)), self.binning)
+        if self.lateral == 1:
+            return self.lct.forward_v(x).abs()
+        r = self.lateral
+        vol = self.lct.forward_v(F.avg_pool2d(x, r)).abs()
+        return F.interpolate(vol, scale_factor=float(r), mode="nearest")
+
+    def forward(self, depth: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        refined = local_peak_depth(depth, self.profile(tau), self.lct.v_centres, self.window)
+        return torch.where(depth_slope(refined, self.pitch) <= self.max_slope, refined, depth)

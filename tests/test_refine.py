@@ -1,0 +1,128 @@
+"""Depth refined at the LCT's peak (nlosnet.models.refine; docs/concepts.md, "Depth refined at
+the LCT's peak"): the peak search, the flatness gate, the physics on a rendered plane, and the
+model option."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nlosnet.geometry import CaptureGeometry
+from nlosnet.models.refine import PeakRefine, depth_slope, local_peak_depth
+
+
+def _profile(v: torch.Tensor, peaks, widths, heights, dtype) -> torch.Tensor:
+    """``(1, K, 1, P)``: per pixel a sum of Gaussians in ``d`` sampled on the ``d^2`` grid."""
+    d = v.clamp_min(0).sqrt().to(dtype)
+    cols = []
+    for pk, wd, ht in zip(peaks, widths, heights, strict=True):
+        col = sum(h * torch.exp(-0.5 * ((d - p) / w) ** 2) for p, w, h in zip(pk, wd, ht,
+                                                                          strict=True))
+        cols.append(col)
+    return torch.stack(cols, -1)[None, :, None, :]
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 5e-4), (torch.float32, 5e-4)])
+def test_the_peak_is_found_between_cells_within_the_window_only(dtype, tol):
+    """On a ``d^2`` grid of cells (as the LCT's) a peak lying between cells comes back to a
+    fraction of a cell (the three-point parabola: 0.5 mm, 6 % of the 8 mm cell at 0.41 m),
+    at near and far depths; a higher peak
+    outside the window is not taken; a profile with no positive value leaves the depth."""
+    v = torch.linspace(0.09, 1.44, 200, dtype=torch.float64)  # cells of 6.8e-3 m^2
+    truth = [0.4123, 0.7071, 1.0457, 0.6000, 0.8000]
+    prof = _profile(v, [[truth[0]], [truth[1]], [truth[2]], [truth[3], 0.70], [0.0]],
+                    [[0.01]] * 3 + [[0.01, 0.01], [0.01]], [[1.0]] * 3 + [[1.0, 3.0], [0.0]],
+                    dtype)
+    start = torch.tensor([truth[0] + 0.03, truth[1] - 0.025, truth[2] + 0.01, truth[3] + 0.01,
+                          0.8], dtype=dtype).view(1, 1, 1, -1)
+    got = local_peak_depth(start, prof, v, 0.04)[0, 0, 0]
+    assert got.dtype == dtype
+    for i in range(3):
+        assert abs(float(got[i]) - truth[i]) < tol, (i, float(got[i]))
+    # the brighter peak at 0.70 m is 9 cm from the start, outside the 4 cm window
+    assert abs(float(got[3]) - truth[3]) < tol
+    wide = local_peak_depth(start, prof, v, 0.10)[0, 0, 0]
+    assert abs(float(wide[3]) - 0.70) < tol  # within a wider one it wins
+    assert float(got[4]) == pytest.approx(0.8)  # nothing there: the model's depth stays
+    # a peak symmetric about a cell centre comes back exactly (the parabola is flat there)
+    on = v[120].sqrt().to(dtype)
+    p = torch.exp(-(((v - v[120]) / 0.02) ** 2)).to(dtype).view(1, -1, 1, 1)
+    assert abs(float(local_peak_depth(on.view(1, 1, 1, 1) + 0.01, p, v, 0.04)) - float(on)) < 1e-6
+    with pytest.raises(ValueError, match="window"):
+        local_peak_depth(start, prof, v, 0.0)
+    with pytest.raises(ValueError, match="cells"):
+        local_peak_depth(start, prof, v[:-1], 0.04)
+
+
+def test_slope_is_zero_on_flat_surfaces_and_their_edges_and_tan_on_tilted_ones():
+    pitch = 1 / 32
+    x = (torch.arange(16, dtype=torch.float64) + 0.5) * pitch
+    flat = torch.zeros(1, 1, 16, 16, dtype=torch.float64)
+    flat[..., 4:12, 4:12] = 0.7  # a plate at 0.7 m, nothing (0) around it
+    s = depth_slope(flat, pitch)
+    assert float(s[..., 4:12, 4:12].max()) == 0.0  # its edge pixels have a flat side
+    assert float(s.max()) == 0.0
+    a = math.radians(30)
+    tilted = (0.6 + math.tan(a) * x).view(1, 1, 1, 16).expand(1, 1, 16, 16)
+    torch.testing.assert_close(depth_slope(tilted, pitch), torch.full_like(tilted, math.tan(a)))
+
+
+def _plane_capture(z: float, geometry: CaptureGeometry):
+    from nlosnet.default_scene import render_scene, scene_ground_truth
+
+    rects = ((-0.25, 0.25, -0.25, 0.25, z, 0.8),)
+    cap = render_scene(rects, geometry, photons_per_point=None)
+    return torch.as_tensor(cap.transient)[None].float(), scene_ground_truth(rects, geometry)
+
+
+@pytest.mark.parametrize("z", [0.45, 0.82])
+def test_a_model_depth_off_by_centimetres_comes_back_to_a_rendered_plane(z):
+    """The physics: a plane parallel to the wall rendered by the three-bounce model; a depth
+    map 1.5 cm too deep (or too near) on it moves to within 2 mm of the plane at every
+    pixel the gate keeps, and the gate keeps most of them; where the start is already
+    wrong by more than the window, nothing moves."""
+    g = CaptureGeometry(n_points=16)
+    tau, (depth, mask, _) = _plane_capture(z, g)
+    ref = PeakRefine(g)
+    for off in (0.015, -0.015):
+        start = torch.where(torch.as_tensor(mask), torch.as_tensor(depth) + off, 0.5)[None, None]
+        with torch.no_grad():
+            got = ref(start.float(), tau)[0, 0].numpy()
+        moved = mask & (np.abs(got - depth) < 0.002)
+        assert moved.sum() >= 0.9 * mask.sum(), (off, moved.sum(), mask.sum())
+        assert abs(float((got - depth)[mask].mean())) < 0.002
+    far = torch.where(torch.as_tensor(mask), torch.as_tensor(depth) + 0.08, 0.5)[None, None]
+    with torch.no_grad():
+        kept = ref(far.float(), tau)[0, 0].numpy()
+    assert np.all(np.abs(kept - depth)[mask] > 0.03)  # no surface within 4 cm: no move
+
+
+def test_refine_is_an_eval_only_option_of_the_physics_model():
+    from nlosnet.models import build_model
+
+    g = CaptureGeometry(n_points=16)
+    torch.manual_seed(0)
+    opts = dict(features=0, planes=45, time_binning=4, base=8, levels=2, counts_binning=4)
+    plain = build_model("physics", g, **opts).eval()
+    refined = build_model("physics", g, refine=0.04, **opts).eval()
+    refined.load_state_dict(plain.state_dict())  # the refiner has no parameters or state
+    assert set(plain.state_dict()) == set(refined.state_dict())
+    tau, _ = _plane_capture(0.7, g)
+    tau = torch.poisson(tau / tau.mean() * 0.05 + 0.01)
+    with torch.no_grad():
+        a, b = plain(tau), refined(tau)
+        torch.testing.assert_close(b[:, 1:], a[:, 1:], rtol=0, atol=0)  # albedo, mask
+        assert not torch.equal(a[:, 0], b[:, 0])  # depth moves somewhere
+        assert ((b[:, 0] >= g.z_min) & (b[:, 0] <= g.z_max)).all()
+        plain.train(), refined.train()
+        torch.testing.assert_close(refined(tau), plain(tau))  # training never sees it
+    for bad in (-0.01, True, "0.04"):
+        with pytest.raises(ValueError, match="refine"):
+            build_model("physics", g, refine=bad, **opts)
+    with pytest.raises(ValueError, match="lateral"):
+        PeakRefine(g, lateral=3)
+    with pytest.raises(ValueError, match="window"):
+        PeakRefine(g, window=0)
