@@ -168,6 +168,24 @@ def test_a_local_soft_argmax_exports_with_parity(tmp_path):
         assert not np.allclose(model(x).numpy()[:, 0], ref[:, 0], atol=1e-5)  # it matters
 
 
+def test_the_depth_refinement_and_the_albedo_gate_export_with_parity(tmp_path):
+    """``refine`` (a second LCT, the peak search: rounding, gathers, an argmax) and
+    ``albedo_in_mask`` (the mask's probability, written with ``nlosnet.models.unet.sigmoid``:
+    with ``torch.sigmoid``, onnxruntime's own kernel, the shipped default gated this way
+    was 1.2e-4 of the albedo's range off, past the limit) are in the graph, to float32
+    rounding."""
+    opts = {**TINY["physics"], "refine": 0.06, "albedo_in_mask": True}
+    model = _checkpoint(tmp_path / "r.pt", "physics", options=opts)
+    x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(3)]))
+    _export_with_parity(tmp_path / "r.pt", model, x)
+    with torch.no_grad():
+        plain = build_model("physics", GEOM, **TINY["physics"]).eval()
+        plain.load_state_dict(model.state_dict())
+        ref, got = plain(x).numpy(), model(x).numpy()
+    assert not np.allclose(got[:, 0], ref[:, 0], atol=1e-5)  # the refinement moved depth
+    assert not np.allclose(got[:, 1], ref[:, 1], atol=1e-5)  # the gate dimmed albedo
+
+
 @pytest.mark.parametrize("residual", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_a_model_on_bin_sums_exports_with_parity_and_says_so(tmp_path, residual):
     """``counts_binning``: the sums are taken inside the graph, which matches torch (also

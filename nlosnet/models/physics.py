@@ -44,6 +44,7 @@ from nlosnet.models.unet import (
     evidence_gain,
     no_object_without_counts,
     point_profiles,
+    sigmoid,
     symmetric_mean,
 )
 
@@ -210,7 +211,7 @@ class LCTNet(nn.Module):
         maps = symmetric_mean(self._maps, [profile, bright, x, *extra],
                               1 if self.training else self.views)
         if self.albedo_in_mask and not self.training:
-            maps = torch.cat([maps[:, :1], maps[:, 1:2] * torch.sigmoid(maps[:, 2:3]),
+            maps = torch.cat([maps[:, :1], maps[:, 1:2] * sigmoid(maps[:, 2:3]),
                               maps[:, 2:]], 1)
         return maps
 
