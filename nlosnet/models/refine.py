@@ -4,9 +4,9 @@ A model's depth is a soft argmax over its depth slabs (:class:`~nlosnet.models.u
 MapsHead`), and its sub-slab position is whatever the softmax weights average to: on
 fronto-parallel planes the shipped models come back a few millimetres deep, where the LCT
 of the same transient peaks at the right depth (docs/concepts.md, "Depth refined at the
-LCT's peak"). :func:`local_peak_depth` moves each pixel's depth to the peak of a depth
-profile among the planes within a window of the model's own depth (a three-point parabola
-through the best plane and its neighbours), so the model picks the surface and the physics
+LCT's peak"). :func:`local_peak_depth` moves each pixel's depth to the peak of its
+profile within a window of the model's own depth (a three-point parabola through the best
+cell of the LCT's grid and its neighbours), so the model picks the surface and the physics
 places it; :class:`PeakRefine` computes that profile with a finer LCT (O'Toole, Lindell and
 Wetzstein, "Confocal non-line-of-sight imaging based on the light-cone transform", Nature
 555, 2018) than the model's own.
@@ -110,8 +110,10 @@ class PeakRefine(nn.Module):
     The defaults and why (docs/concepts.md, "Depth refined at the LCT's peak"): 2-bin sums
     with 2 cells per bin (the grid is uniform in ``d^2``, so with one cell per bin of 2 cm
     a cell spans 1.6 cm of depth at 0.4 m and near planes come back up to 5 mm short; the
-    model's own 4-bin LCT leaves up to 4 mm), a 2 cm window (the models' depth on planes is
-    off by up to about 1.6 cm) and a slope bound of 0.1.
+    model's own 4-bin LCT leaves up to 4 mm), every scan point (``lateral = 2`` costs a
+    quarter and leaves a mean RMSE of 3.4-4.5 mm on planes where 1 leaves 1.8-3.2), a 4 cm
+    window (at the edges of a plate the models' depth is off by 2 cm and more) and a slope
+    bound of 0.05 (a plane tilted by under 3 degrees).
     """
 
     def __init__(self, geometry: CaptureGeometry, window: float = 0.04,
