@@ -93,6 +93,23 @@ def _cache_key(clean, gt_d, seed: int, level: str, method: str) -> str:
     return h.hexdigest()[:32]
 
 
+def model_spec(spec: str) -> tuple[str, dict]:
+    """``PATH`` or ``PATH@KEY=VALUE[,KEY=VALUE...]`` -> ``(PATH, {KEY: VALUE})``, each value
+    read as JSON where it is JSON (``0``, ``0.04``, ``true``) and as a string otherwise."""
+    path, _, rest = spec.partition("@")
+    options = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise SystemExit(f"--model {spec}: expected PATH@KEY=VALUE[,KEY=VALUE], got "
+                             f"{item!r}")
+        try:
+            options[key] = json.loads(value)
+        except ValueError:
+            options[key] = value
+    return path, options
+
+
 def noisy(clean: np.ndarray, level: tuple, delta_t: float, rng) -> np.ndarray:
     """The clean transient itself (``photons=None``) or SPAD counts."""
     from data_gen.noise import spad_counts
@@ -107,7 +124,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--test", required=True, help="test-split dataset file")
-    ap.add_argument("--model", action="append", default=[], help="checkpoint (.pt); repeat")
+    ap.add_argument("--model", action="append", default=[],
+                    help="checkpoint (.pt); repeat. PATH@KEY=VALUE[,KEY=VALUE]: with these "
+                         "inference settings instead of its own (e.g. "
+                         "nlosnet/zoo/physics_confocal32.pt@refine=0: without its depth "
+                         "refinement; nlosnet.models.INFERENCE_OPTIONS)")
     ap.add_argument("--n", type=int, default=100, help="test samples (default 100)")
     ap.add_argument("--methods", nargs="*", default=list(CLASSICAL))
     ap.add_argument("--levels", nargs="*", default=list(LEVELS), choices=list(LEVELS),
@@ -139,7 +160,11 @@ def main() -> int:
         gt_d, gt_m, gt_a = h5["depth"][:n], h5["mask"][:n], h5["albedo"][:n]
         specs = [json.loads(s) for s in h5["scene_spec"].asstr()[:n]]
     held = [any(o["shape"] in held_fams for o in s["objects"]) for s in specs]
-    loaded = {Path(p).parent.name + "/" + Path(p).name: CheckpointModel(p) for p in args.model}
+    loaded = {}
+    for spec in args.model:
+        path, options = model_spec(spec)
+        loaded[Path(path).parent.name + "/" + Path(spec).name] = CheckpointModel(path,
+                                                                             options=options)
     models = {name: c.model for name, c in loaded.items()}
     # a model trained at another geometry (e.g. a 32 x 32 model on a 64 x 64 set) runs on
     # each capture as nlosnet infer fits it (block sums, rescaling) and its maps go back

@@ -126,3 +126,30 @@ def test_refine_is_an_eval_only_option_of_the_physics_model():
         PeakRefine(g, lateral=3)
     with pytest.raises(ValueError, match="window"):
         PeakRefine(g, window=0)
+
+
+def test_a_shipped_model_loads_without_its_refinement_for_comparison():
+    """``load_checkpoint(path, options=...)`` replaces inference settings only (how the
+    model card's unrefined numbers are made: ``bench_models.py --model PATH@refine=0``)."""
+    import importlib.util
+
+    from nlosnet import zoo
+    from nlosnet.models import load_checkpoint
+
+    from conftest import REPO
+
+    path = zoo.ZOO / f"{zoo.DEFAULT}.pt"
+    shipped, plain = load_checkpoint(path), load_checkpoint(path, {"refine": 0})
+    assert shipped.refiner is not None and plain.refiner is None
+    torch.testing.assert_close(plain.state_dict(), shipped.state_dict(), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="inference settings"):
+        load_checkpoint(path, {"planes": 32})  # not an inference setting: refused
+    spec = importlib.util.spec_from_file_location("bench_models",
+                                                  REPO / "bench" / "bench_models.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.model_spec("a/b.pt") == ("a/b.pt", {})
+    assert bench.model_spec("a/b.pt@refine=0,views=2,albedo_in_mask=true") == (
+        "a/b.pt", {"refine": 0, "views": 2, "albedo_in_mask": True})
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        bench.model_spec("a/b.pt@refine")

@@ -5,7 +5,7 @@ Keys::
     model:  family (unet | physics | unrolled), options (passed to the model), init (null,
             or a checkpoint to start from: fine-tuning; its family and options must be
             these, the inference settings aside (``views``, ``depth_window``,
-            ``albedo_in_mask``, ``refine``: :data:`train.loop.INFERENCE_OPTIONS`); a resumed run
+            ``albedo_in_mask``, ``refine``: :data:`nlosnet.models.INFERENCE_OPTIONS`); a resumed run
             continues from its own checkpoint instead),
             init_scan (false; true: the checkpoint may have been trained on another scan
             density of the same wall, bins and volume: a fully convolutional model's

@@ -33,6 +33,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from nlosnet.models import INFERENCE_OPTIONS
 from train.data import DatasetArrays, EmptyBorder, PreparedCache, SensorAugment, batches
 
 log = logging.getLogger(__name__)
@@ -387,13 +388,12 @@ def _build_run(cfg: dict, geom) -> _Run:
     return _Run(model, opt, sched, epochs)
 
 
-INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask", "refine")  # set at shipping
 
 
 def init_weights(model: torch.nn.Module, cfg: dict, geom) -> str:
     """Fine-tuning: load ``model.init`` (a training checkpoint or a shipped ``.pt``, read
     with ``weights_only=True``) into ``model``; its family, options (the inference
-    settings of :data:`INFERENCE_OPTIONS` aside) and geometry must be the run's
+    settings of :data:`nlosnet.models.INFERENCE_OPTIONS` aside) and geometry must be the run's
     (``model.init_scan``: all but the number of scan points, for a fully convolutional
     model). Returns the file's SHA-256, which the run records."""
     import hashlib

@@ -10,6 +10,11 @@ depth (m), albedo in [0, 1] and a foreground logit, and carries the
 
 from nlosnet.geometry import CaptureGeometry
 
+# The options a model takes at inference only (set at shipping, or on loading; training never
+# sees them): a fine-tuning may change them (train.loop.init_weights), and
+# load_checkpoint(path, options=...) may override them.
+INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask", "refine")
+
 _LAZY = {"LCTNet": "physics", "UnrolledLCT": "physics", "TransientUNet": "unet",
          "UNet2D": "unet"}
 
@@ -36,21 +41,31 @@ def build_model(family: str, geometry: CaptureGeometry | None = None, **kwargs):
     return models[family](geometry or CaptureGeometry(), **kwargs)
 
 
-def load_checkpoint(path):
+def load_checkpoint(path, options: dict | None = None):
     """A model from a training checkpoint or a shipped ``.pt`` (``config``, ``geometry`` and
-    ``model`` entries; read with ``weights_only=True``), in eval mode."""
+    ``model`` entries; read with ``weights_only=True``), in eval mode. ``options``: inference
+    settings (:data:`INFERENCE_OPTIONS`) that replace the checkpoint's own, e.g.
+    ``{"refine": 0}`` for a shipped model without its depth refinement."""
     import torch
 
-    return model_from_checkpoint(torch.load(path, weights_only=True, map_location="cpu"))
+    return model_from_checkpoint(torch.load(path, weights_only=True, map_location="cpu"),
+                                 options)
 
 
-def model_from_checkpoint(ck: dict):
+def model_from_checkpoint(ck: dict, options: dict | None = None):
     """A model from a checkpoint's entries already read (:func:`load_checkpoint`)."""
     import json
 
     cfg = json.loads(ck["config"])
     geom = CaptureGeometry.from_dict(json.loads(ck["geometry"]))
-    model = build_model(cfg["model"]["family"], geom, **cfg["model"].get("options", {}))
+    opts = dict(cfg["model"].get("options", {}))
+    if options:
+        bad = sorted(set(options) - set(INFERENCE_OPTIONS))
+        if bad:
+            raise ValueError(f"options {bad}: only the inference settings "
+                             f"{list(INFERENCE_OPTIONS)} can be set on loading")
+        opts.update(options)
+    model = build_model(cfg["model"]["family"], geom, **opts)
     model.load_state_dict(ck["model"])
     return model.eval()
 
@@ -66,15 +81,17 @@ class CheckpointModel:
         A training checkpoint or a shipped ``.pt``.
     threads : int, optional
         torch intra-op threads.
+    options : dict, optional
+        Inference settings replacing the checkpoint's (:func:`load_checkpoint`).
     """
 
-    def __init__(self, path, threads: int | None = None):
+    def __init__(self, path, threads: int | None = None, options: dict | None = None):
         from pathlib import Path
 
         import torch
 
         self.path = Path(path)
-        self.model = load_checkpoint(self.path)
+        self.model = load_checkpoint(self.path, options)
         self.geometry = self.model.geometry
         if threads:
             torch.set_num_threads(int(threads))
@@ -101,5 +118,6 @@ class CheckpointModel:
         return {"depth": p[:, 0], "albedo": p[:, 1], "mask_logit": p[:, 2]}
 
 
-__all__ = ["MODELS", "LCTNet", "CaptureGeometry", "CheckpointModel", "TransientUNet",
-           "UNet2D", "UnrolledLCT", "build_model", "load_checkpoint", "model_from_checkpoint"]
+__all__ = ["INFERENCE_OPTIONS", "MODELS", "LCTNet", "CaptureGeometry", "CheckpointModel",
+           "TransientUNet", "UNet2D", "UnrolledLCT", "build_model", "load_checkpoint",
+           "model_from_checkpoint"]
