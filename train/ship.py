@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from nlosnet.models.refine import check_refine
 from nlosnet.models.unet import VIEWS, check_views, check_window
 from train.loop import _atomic_bytes, save_torch
 
@@ -37,10 +38,7 @@ def _set_options(ck: dict, source, views=None, depth_window=None, albedo_in_mask
     if albedo_in_mask is not None:
         opts["albedo_in_mask"] = bool(albedo_in_mask)
     if refine is not None:
-        if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not refine >= 0:
-            raise ValueError(f"refine: expected a depth window >= 0 m (0 = off), got "
-                             f"{refine!r}")
-        opts["refine"] = float(refine)
+        opts["refine"] = check_refine(refine)
     if views is not None:
         opts["views"] = check_views(views)
     if depth_window is not None:
@@ -156,6 +154,8 @@ def main() -> int:
     opts = dict(views=args.views, depth_window=args.depth_window,
                 albedo_in_mask=args.albedo_in_mask, refine=args.refine)
     if args.zoo:
+        if args.name or args.reproduce:
+            ap.error("--name and --reproduce are a run's: --zoo keeps the shipped model's")
         print(reship(args.zoo, table, onnx=args.onnx, **opts))
         return 0
     if not args.name or not args.reproduce:

@@ -64,13 +64,10 @@ def _binned_lct(g: CaptureGeometry, binning: int, planes: int, **kwargs):
 def _refiner(g: CaptureGeometry, refine):
     """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`),
     or None for 0; a ValueError naming the option otherwise."""
-    if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not refine >= 0:
-        raise ValueError(f"refine: expected a depth window >= 0 m (0 = off), got {refine!r}")
-    if not refine:
-        return None
-    from nlosnet.models.refine import PeakRefine
+    from nlosnet.models.refine import PeakRefine, check_refine
 
-    return PeakRefine(g, window=float(refine))
+    window = check_refine(refine)
+    return PeakRefine(g, window=window) if window else None
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:

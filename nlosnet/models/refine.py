@@ -24,6 +24,14 @@ from nlosnet.geometry import CaptureGeometry
 from nlosnet.models.normalise import bin_mean, early_bins, scale_counts, subtract_background
 
 
+def check_refine(refine) -> float:
+    """``refine`` (the depth window in m of :class:`PeakRefine`; 0 = off) as a float, or a
+    ValueError naming the option."""
+    if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not refine >= 0:
+        raise ValueError(f"refine: expected a depth window >= 0 m (0 = off), got {refine!r}")
+    return float(refine)
+
+
 def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
                      window: float) -> torch.Tensor:
     """Each pixel's depth moved to the peak of ``volume`` within ``window`` of it.
