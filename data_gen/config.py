@@ -16,7 +16,8 @@ An object's depth must lie inside the volume; across, it may overhang the volume
 A **dataset config** holds ``capture`` and ``volume`` as above plus ``scenes`` (how random
 scenes are drawn: families, held-out families, objects per scene, sizes, albedos, clutter
 probabilities, and the opt-in widenings ``flat_probability``, ``partial_probability``,
-``layer_probability`` and ``retroreflective_probability`` of :data:`DEFAULT_SCENES`) and
+``layer_probability``, ``paint_probability`` and ``retroreflective_probability`` of
+:data:`DEFAULT_SCENES`) and
 ``noise`` (the SPAD model of docs/concepts.md). ``DEFAULT_CONFIG`` is the
 default configuration of docs/concepts.md.
 """
@@ -37,6 +38,7 @@ from data_gen.shapes import (
     GENERIC_FAMILIES,
     LETTERS,
     PYVISTA_MESHES,
+    rotation,
 )
 from nlosnet.geometry import DEFAULT_GEOMETRY
 
@@ -64,6 +66,9 @@ DEFAULT_SCENES = {
     "flat_probability": 0.0,  # a planar object faces the wall exactly (no tilt)
     "partial_probability": 0.0,  # an object may overhang the volume's sides (half at most)
     "layer_probability": 0.0,  # a large panel behind the objects (an occluded background)
+    "paint_probability": 0.0,  # a flat plate carries glyphs of another albedo (a sign)
+    "paint_glyph": [0.3, 0.7],  # a painted glyph's size, as a share of the plate's shorter side
+    "paint_min_side": 0.0,  # m: plates whose shorter side is smaller are not painted
     "retroreflective_probability": 0.0,  # the scene's surfaces are retroreflective
 }
 DEFAULT_NOISE = {
@@ -182,8 +187,10 @@ def load_config(cfg: dict | None = None, source=None) -> dict:
         _num(s, "floor_probability", "scenes.", 0, 1)
         _num(s, "back_wall_probability", "scenes.", 0, 1)
         for k in ("flat_probability", "partial_probability", "layer_probability",
-                  "retroreflective_probability"):
+                  "paint_probability", "retroreflective_probability"):
             _num(s, k, "scenes.", 0, 1)
+        _range(s, "paint_glyph", "scenes.", 0.01, 1.0)
+        _num(s, "paint_min_side", "scenes.", 0)
         _num(s, "max_bounces", "scenes.", 3, 8, integer=True)
         n = out["noise"]
         _range(n, "photons", "noise.", 1.0)
@@ -322,6 +329,8 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
     Families in ``scenes.held_out`` are drawn only in the test split. Each object's size,
     orientation (planar shapes tilt by at most ``tilt_deg`` and keep facing the wall),
     position (its bounding box inside the hidden volume) and albedo are uniform draws.
+    With ``paint_probability``, a rect or plane may carry glyphs of another albedo on its
+    face (:func:`_paint`).
     """
     if split not in SPLITS:
         raise ConfigError(f"expected one of {SPLITS}, got {split!r}", field="split")
@@ -383,6 +392,9 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
             corner[side] = (hw - ext[side] + over) if sign > 0 else (-hw - over)
         o["position"] = (corner - lo).tolist()
         objs.append(o)
+        if (s["paint_probability"] and fam in ("rect", "plane")
+                and rng.uniform() < s["paint_probability"]):
+            objs.extend(_paint(o, vol, s, rng, split))
     if s["layer_probability"] and rng.uniform() < s["layer_probability"]:
         panel = _backing_panel(objs, vol, s, rng)
         if panel is not None:
@@ -394,6 +406,57 @@ def random_scene(cfg: dict, rng: np.random.Generator, split: str = "train") -> d
            "family": fam0}
     if s["retroreflective_probability"] and rng.uniform() < s["retroreflective_probability"]:
         out["material"] = "retroreflective"
+    return out
+
+
+PAINT_OFFSET_M = 0.002  # a glyph painted on a plate lies this far in front of it
+
+
+def _paint(plate: dict, vol: dict, s: dict, rng: np.random.Generator, split: str) -> list:
+    """One to three glyphs painted on a rect or plane ``plate``: an albedo pattern on a
+    flat surface, as on a sign (text, an arrow), which uniform objects never show.
+
+    Each glyph is a letter (a digit too where digits may be drawn: not in the training
+    split when ``digit`` is held out), a share ``scenes.paint_glyph`` of the plate's shorter
+    side (30-70 % by default; plates shorter than ``scenes.paint_min_side`` are left bare),
+    turned with the plate and lying in front of its face (towards the wall) by
+    :data:`PAINT_OFFSET_M` times 1, 1.5, 2 (the first, second, third glyph: overlapping
+    glyphs do not share a plane), well below a time bin: the depth is the plate's, the
+    albedo the glyph's. Its albedo differs from the plate's by at least 0.3 within
+    ``scenes.albedo`` (dark on bright or bright on dark). A glyph whose centre would leave
+    the volume is dropped.
+    """
+    w, h = (plate["size"], plate["size"]) if np.isscalar(plate["size"]) else plate["size"][:2]
+    if min(w, h) < s["paint_min_side"]:
+        return []
+    lo_a, hi_a = _range(s, "albedo", "scenes.")
+    g_lo, g_hi = _range(s, "paint_glyph", "scenes.")
+    chars = LETTERS + (DIGITS if split == "test" or "digit" not in s["held_out"] else ())
+    rot = plate["rotation"]
+    R = rotation(*np.radians(rot))
+    out = []
+    for k in range(int(rng.integers(1, 4))):
+        size = float(rng.uniform(g_lo, g_hi)) * min(w, h)
+        local = np.array([rng.uniform(-1, 1) * max(w - size, 0) / 2,
+                          rng.uniform(-1, 1) * max(h - size, 0) / 2,
+                          -PAINT_OFFSET_M * (1 + k / 2)])
+        a = plate["albedo"]
+        room = [(lo_a, a - 0.3), (a + 0.3, hi_a)]
+        room = [(x, y) for x, y in room if y >= x]
+        if not room:
+            break
+        x, y = room[int(rng.integers(len(room)))]
+        g = {"shape": "letter", "char": str(rng.choice(chars)), "size": size,
+             "rotation": list(rot), "albedo": float(rng.uniform(x, y)),
+             "position": (np.asarray(plate["position"]) + R @ local).tolist()}
+        if g["char"] in DIGITS:
+            g["shape"] = "digit"
+        v, _ = object_mesh(g)
+        mid = (v.min(0)[:2] + v.max(0)[:2]) / 2
+        if (v[:, 2].min() < vol["z_min"] or v[:, 2].max() > vol["z_max"]
+                or (np.abs(mid) > vol["half_width"]).any()):
+            continue
+        out.append(g)
     return out
 
 

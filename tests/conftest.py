@@ -14,6 +14,17 @@ REAL_DATA = REPO.parent / "shared" / "data" / "real"
 sys.path.insert(0, str(TESTS))
 
 
+def mitsuba_ok() -> bool:
+    """Whether Mitsuba's ``llvm_ad_mono`` variant loads here (libLLVM 19)."""
+    try:
+        from data_gen.render import mitsuba
+
+        mitsuba()
+        return True
+    except Exception:  # noqa: BLE001
+        return False
+
+
 def method_kind_cases(methods, kinds):
     """``(method, kind)`` parameters for every pair, the expensive ones marked ``slow``: an
     iterative solver on a non-confocal capture through the general three-bounce operator

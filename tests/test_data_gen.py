@@ -21,20 +21,9 @@ from data_gen import shapes as S
 from data_gen.config import ConfigError, check_scene, load_config, random_scene
 from data_gen.noise import spad_counts
 
-from conftest import REPO
+from conftest import REPO, mitsuba_ok
 
-
-def _mitsuba_ok() -> bool:
-    try:
-        from data_gen.render import mitsuba
-
-        mitsuba()
-        return True
-    except Exception:  # noqa: BLE001
-        return False
-
-
-sim = pytest.mark.skipif(not _mitsuba_ok(), reason="mitsuba llvm_ad_mono unavailable")
+sim = pytest.mark.skipif(not mitsuba_ok(), reason="mitsuba llvm_ad_mono unavailable")
 SMALL = {"capture": {"n_points": 16, "n_bins": 128, "delta_t": 0.02, "spp": 64},
          "scenes": {"objects": [1, 2]}}
 
