@@ -434,16 +434,15 @@ def _paint(plate: dict, vol: dict, s: dict, rng: np.random.Generator, split: str
     chars = LETTERS + (DIGITS if split == "test" or "digit" not in s["held_out"] else ())
     rot = plate["rotation"]
     R = rotation(*np.radians(rot))
+    a = plate["albedo"]
+    room = [(x, y) for x, y in ((lo_a, a - 0.3), (a + 0.3, hi_a)) if y >= x]
     out = []
     for k in range(int(rng.integers(1, 4))):
         size = float(rng.uniform(g_lo, g_hi)) * min(w, h)
         local = np.array([rng.uniform(-1, 1) * max(w - size, 0) / 2,
                           rng.uniform(-1, 1) * max(h - size, 0) / 2,
                           -PAINT_OFFSET_M * (1 + k / 2)])
-        a = plate["albedo"]
-        room = [(lo_a, a - 0.3), (a + 0.3, hi_a)]
-        room = [(x, y) for x, y in room if y >= x]
-        if not room:
+        if not room:  # no albedo 0.3 from the plate's fits scenes.albedo
             break
         x, y = room[int(rng.integers(len(room)))]
         g = {"shape": "letter", "char": str(rng.choice(chars)), "size": size,

@@ -80,7 +80,7 @@ def test_painted_plates_carry_glyphs_of_another_albedo_on_their_face():
                 gv = (object_mesh(g)[0] - plate["position"]) @ R
                 assert (np.abs(gv[:, 0]) <= w / 2 + 1e-9).all()
                 assert (np.abs(gv[:, 1]) <= h / 2 + 1e-9).all()
-            assert not any(o["shape"] == "digit" for o in objs)  # held out of training
+        assert not any(o["shape"] == "digit" for o in objs)  # held out of training
     assert plates > 40 and painted > 0.8 * plates
 
 

@@ -388,8 +388,6 @@ def _build_run(cfg: dict, geom) -> _Run:
     return _Run(model, opt, sched, epochs)
 
 
-
-
 def init_weights(model: torch.nn.Module, cfg: dict, geom) -> str:
     """Fine-tuning: load ``model.init`` (a training checkpoint or a shipped ``.pt``, read
     with ``weights_only=True``) into ``model``; its family, options (the inference
