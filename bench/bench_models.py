@@ -94,20 +94,14 @@ def _cache_key(clean, gt_d, seed: int, level: str, method: str) -> str:
 
 
 def model_spec(spec: str) -> tuple[str, dict]:
-    """``PATH`` or ``PATH@KEY=VALUE[,KEY=VALUE...]`` -> ``(PATH, {KEY: VALUE})``, each value
-    read as JSON where it is JSON (``0``, ``0.04``, ``true``) and as a string otherwise."""
-    path, _, rest = spec.partition("@")
-    options = {}
-    for item in filter(None, rest.split(",")):
-        key, eq, value = item.partition("=")
-        if not eq or not key:
-            raise SystemExit(f"--model {spec}: expected PATH@KEY=VALUE[,KEY=VALUE], got "
-                             f"{item!r}")
-        try:
-            options[key] = json.loads(value)
-        except ValueError:
-            options[key] = value
-    return path, options
+    """``--model``'s ``PATH@KEY=VALUE,...`` (:func:`nlosnet.models.parse_model_spec`), or
+    exit with its error."""
+    from nlosnet.models import parse_model_spec
+
+    try:
+        return parse_model_spec(spec)
+    except ValueError as e:
+        raise SystemExit(f"--model: {e}") from None
 
 
 def noisy(clean: np.ndarray, level: tuple, delta_t: float, rng) -> np.ndarray:

@@ -29,16 +29,20 @@ REPO = Path(__file__).resolve().parents[1]
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "real"))
-    ap.add_argument("--methods", nargs="+", default=list(registry.names(iterative=False)))
+    ap.add_argument("--methods", nargs="*", default=list(registry.names(iterative=False)),
+                    help="classical methods (default: every non-iterative one; none: models only)")
     ap.add_argument("--model", action="append", default=[],
-                    help="an exported .onnx (default: the shipped default)")
+                    help="an exported .onnx, or a checkpoint (.pt) run in torch, "
+                         "PATH@KEY=VALUE[,KEY=VALUE] with these inference settings instead "
+                         "of its own (e.g. runs/x/best.pt@views=4,refine=0.04); repeat "
+                         "(default: the shipped default's .onnx)")
     ap.add_argument("--figure", help="also draw every capture's albedo and depth, the first "
                     "model beside the LCT and f-k, into this PNG (docs/img/real_captures.png)")
     args = ap.parse_args()
     from eval import real_checks
     from eval.consistency import consistency
     from nlosnet import zoo
-    from nlosnet.infer import OnnxModel, infer_capture
+    from nlosnet.infer import infer_capture
     from nlosnet.io import read_capture
     from nlosnet.reconstruct import quiet_log, reconstruct_capture
 
@@ -51,7 +55,7 @@ def main() -> int:
     if not files:
         print(f"no captures in {args.data}", file=sys.stderr)
         return 1
-    models = [OnnxModel(p) for p in (args.model or [zoo.ZOO / f"{zoo.DEFAULT}.onnx"])]
+    models = [load_model(p) for p in (args.model or [str(zoo.ZOO / f"{zoo.DEFAULT}.onnx")])]
     shown: dict[str, list] = {}  # capture -> [(label, reconstruction)] for the figure
     print("| capture | method | consistency | shape check | mask pixels | time s |")
     print("|---|---|---|---|---|---|")
@@ -64,15 +68,36 @@ def main() -> int:
                   f"{int(r.mask.sum())}/{r.mask.size} | {r.runtime_s:.3f} |", flush=True)
             if m in ("lct", "fk"):
                 shown.setdefault(f.stem, []).append((m, r))
-        for j, model in enumerate(models):
+        for j, (label, model) in enumerate(models):
             r = infer_capture(cap, model)
             if j == 0:
-                shown.setdefault(f.stem, []).insert(0, (model.name.removesuffix(".onnx"), r))
-            print(f"| {f.name} | {model.name} | {consistency(cap, r):.3f} | {shape(f, r)} | "
+                shown.setdefault(f.stem, []).insert(0, (Path(model.name).stem, r))
+            print(f"| {f.name} | {label} | {consistency(cap, r):.3f} | {shape(f, r)} | "
                   f"{int(r.mask.sum())}/{r.mask.size} | {r.runtime_s:.4f} |", flush=True)
     if args.figure:
         print(f"figure: {figure(shown, args.figure)}", file=sys.stderr)
     return 0
+
+
+def load_model(spec: str):
+    """``(label, model)``: an :class:`~nlosnet.infer.OnnxModel` for a ``.onnx``, else a
+    checkpoint in torch (:class:`~nlosnet.models.CheckpointModel`) with the settings of
+    ``PATH@KEY=VALUE,...``; the label (what the table prints) is the file's name, with its
+    folder and the settings given for a checkpoint."""
+    if spec.endswith(".onnx"):
+        from nlosnet.infer import OnnxModel
+
+        model = OnnxModel(spec)
+        return model.name, model
+    from nlosnet.models import CheckpointModel, parse_model_spec
+
+    try:
+        path, options = parse_model_spec(spec)
+    except ValueError as e:
+        raise SystemExit(f"--model: {e}") from None
+    model = CheckpointModel(path, options=options)
+    return (f"{Path(path).parent.name}/{model.name}"
+            + "".join(f" {k}={v}" for k, v in options.items())), model
 
 
 def figure(shown: dict, path) -> Path:

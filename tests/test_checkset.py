@@ -76,11 +76,12 @@ def test_the_check_set_renders_to_a_dataset_with_its_stated_depths(tmp_path):
 # 0.40-1.00 m; docs/model_card.md). The 32 x 32 models, whose depth is refined at the LCT's
 # peak (refine: 0.04; docs/concepts.md), are held to the aim itself: +-2 mm and at most 1 mm
 # over the LCT (they have -2.0, -0.2, +0.1, +0.1, +0.1 mm, RMSE 0.2-2.1 mm against the
-# LCT's 2.5). The 64 x 64 model, unrefined and rendered at 64 x 64 (+6.3, +2.1, -0.3, +3.2,
-# +4.4 mm, up to 17.7 mm over: the edges of the near plane), to what it had when shipped:
-# a regression guard.
+# LCT's 2.5). The 64 x 64 model, refined as well and rendered at 64 x 64 (+1.9, +0.6, +0.1,
+# +0.2, +0.2 mm; unrefined +6.3 to +4.4), to the bias aim, and on RMSE to what it had when
+# shipped (up to 16.2 mm over: the edges of the near plane; elsewhere 0.3-5.5 mm against
+# 2.5), a regression guard.
 PLANE_BOUNDS = {"physics_confocal32": (2.0, 1.0), "physics_confocal32_broad": (2.0, 1.0),
-                "physics_confocal64": (8.0, 19.0)}
+                "physics_confocal64": (2.0, 17.0)}
 PLANES = ("plane_0.40", "plane_0.55", "plane_0.70", "plane_0.85", "plane_1.00")
 
 

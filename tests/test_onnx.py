@@ -377,12 +377,28 @@ def test_the_shipped_onnx_model_matches_its_checkpoint(name):
     inputs = [torch.poisson(torch.full((2, 256, n, n), 0.2)),
               render_scene(config=g, photons_per_point=1e3).to_tensor(batch=True)]
     inputs += _real_inputs(n)
+    window = torch_model.refiner.window if torch_model.refiner is not None else 0.0
     for x in inputs:
         with torch.no_grad():
             ref = torch_model(x).numpy()
         got = model.run(x.numpy())
-        for i, out in enumerate(("depth", "albedo", "mask_logit")):
+        for i, out in enumerate(("albedo", "mask_logit"), 1):
             assert _rel_diff(ref[:, i], got[out]) <= PARITY, out
+        _assert_depth_parity(ref[:, 0], got["depth"], window)
+
+
+def _assert_depth_parity(ref: np.ndarray, got: np.ndarray, window: float) -> None:
+    """Depth parity to :data:`PARITY` of the range; with the LCT peak refinement
+    (``window`` > 0 m), whose argmax and flatness test are discontinuous in their input,
+    on all but 1 % of the pixels (near-ties decided the other way by float32 rounding),
+    the rest within two windows and a cell (two peaks, each within the window of the same
+    model depth and moved by up to half a cell of the refining LCT's grid)."""
+    bad = np.abs(got - ref) > PARITY * (float(np.ptp(ref)) or 1.0)
+    if not window:
+        assert not bad.any(), float(np.abs(got - ref).max())
+        return
+    assert bad.mean() <= 0.01, float(bad.mean())
+    assert float(np.abs(got - ref).max()) <= 2 * window + 0.01
 
 
 def _real_inputs(n: int = 32):

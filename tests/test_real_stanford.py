@@ -138,8 +138,8 @@ def test_the_shipped_model_accepts_every_real_capture(name):
 def test_the_64_point_model_serves_a_64_point_capture_at_full_resolution(name):
     """physics_confocal64 takes the 64 x 64 Stanford captures point for point (no block
     sums, no spatial resampling unless shrunk), and the 32 x 32 outdoor S resampled up;
-    its maps are not 2 x 2 blocks, and its albedo passes the shape checks of the S-U and
-    the outdoor S."""
+    its maps are not 2 x 2 blocks, the S-U's U is found, and its maps predict each
+    measurement about as well as the LCT's do (consistency)."""
     pytest.importorskip("onnxruntime")
     from nlosnet import zoo
     from nlosnet.infer import OnnxModel, infer_capture
@@ -159,7 +159,15 @@ def test_the_64_point_model_serves_a_64_point_capture_at_full_resolution(name):
         uneven = (blocks.max((1, 3)) - blocks.min((1, 3))) > 1e-6
         assert uneven.mean() > 0.2  # full resolution: most object blocks are not flat
     assert res.mask.sum() >= 0.02 * n * n
-    # its albedo (gated by its mask) separates the S from the U and draws the outdoor S;
-    # the exit sign's text it does not read (docs/model_card.md)
-    stem = name.removesuffix(".mat")
-    assert check(stem, res.albedo) == (stem != "data_exit_sign")
+    if name == "data_s_u.mat":  # the U (about 1.05 m), right of the S
+        deep = res.mask & (res.depth > 0.9)
+        assert deep[:, n // 2:].sum() >= 200 and deep[:, :n // 2].sum() <= 50
+    # the correlation of the measurement with the transient its maps predict: it has
+    # 0.951 / 0.820 / 0.795 on the exit sign, the outdoor S and the S-U, the LCT 0.949 /
+    # 0.812 / 0.841 (docs/model_card.md); a regression guard
+    from eval.consistency import consistency
+
+    assert consistency(cap, res) >= CONSISTENCY_64[name]
+
+
+CONSISTENCY_64 = {"data_exit_sign.mat": 0.94, "data_outdoor_s.mat": 0.81, "data_s_u.mat": 0.785}

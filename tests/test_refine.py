@@ -153,3 +153,5 @@ def test_a_shipped_model_loads_without_its_refinement_for_comparison():
         "a/b.pt", {"refine": 0, "views": 2, "albedo_in_mask": True})
     with pytest.raises(SystemExit, match="KEY=VALUE"):
         bench.model_spec("a/b.pt@refine")
+    with pytest.raises(SystemExit, match="not an inference setting"):
+        bench.model_spec("a/b.pt@planes=32")  # caught before the checkpoint is read

@@ -1025,6 +1025,10 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
         k: v for k, v in before.items() if k != "config"}
     with torch.no_grad():
         torch.testing.assert_close(again(tau)[:, 1:], gated.eval()(tau)[:, 1:])  # depth moves
+    off = load_checkpoint(shipping.reship("tiny", albedo_in_mask=False))  # and back off
+    assert not off.albedo_in_mask and off.refiner is not None
+    with torch.no_grad():
+        torch.testing.assert_close(off(tau)[:, 1], ref(tau)[:, 1])
     with pytest.raises(ValueError, match="refine"):
         shipping.reship("tiny", refine=-1.0)
     with pytest.raises(FileNotFoundError, match="no shipped model"):

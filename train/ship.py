@@ -143,9 +143,10 @@ def main() -> int:
     ap.add_argument("--depth-window", type=int,
                     help="slabs either side of the most likely one in the depth's soft "
                          "argmax (model.options.depth_window; 0: all; default: the run's)")
-    ap.add_argument("--albedo-in-mask", action="store_true", default=None,
-                    help="multiply the albedo by the mask's probability at inference "
-                         "(model.options.albedo_in_mask; physics family)")
+    ap.add_argument("--albedo-in-mask", action=argparse.BooleanOptionalAction, default=None,
+                    help="multiply the albedo by the mask's probability at inference, or "
+                         "not (model.options.albedo_in_mask; physics family; default: the "
+                         "run's)")
     ap.add_argument("--refine", type=float, metavar="M",
                     help="move each flat pixel's depth to the LCT's peak within M metres "
                          "(model.options.refine; 0: off; physics family)")

@@ -70,6 +70,34 @@ def model_from_checkpoint(ck: dict, options: dict | None = None):
     return model.eval()
 
 
+def parse_model_spec(spec: str) -> tuple[str, dict]:
+    """``PATH`` or ``PATH@KEY=VALUE[,KEY=VALUE...]`` -> ``(PATH, {KEY: VALUE})``: a checkpoint
+    with inference settings replacing its own (:data:`INFERENCE_OPTIONS`; the benches'
+    ``--model``), each value read as JSON where it is JSON (``0``, ``0.04``, ``true``) and
+    as a string otherwise.
+
+    >>> parse_model_spec("runs/x/best.pt@views=4,refine=0.04")
+    ('runs/x/best.pt', {'views': 4, 'refine': 0.04})
+    """
+    import json
+
+    path, _, rest = spec.partition("@")
+    options = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq or not key or not path:
+            raise ValueError(f"model spec {spec!r}: expected PATH@KEY=VALUE[,KEY=VALUE], "
+                             f"got {item!r}")
+        if key not in INFERENCE_OPTIONS:
+            raise ValueError(f"model spec {spec!r}: {key!r} is not an inference setting "
+                             f"({', '.join(INFERENCE_OPTIONS)})")
+        try:
+            options[key] = json.loads(value)
+        except ValueError:
+            options[key] = value
+    return path, options
+
+
 class CheckpointModel:
     """A checkpoint in torch with the interface of :class:`nlosnet.infer.OnnxModel`
     (``geometry``, ``method``, ``info``, ``run``), so that :func:`nlosnet.infer.
@@ -120,4 +148,4 @@ class CheckpointModel:
 
 __all__ = ["INFERENCE_OPTIONS", "MODELS", "LCTNet", "CaptureGeometry", "CheckpointModel",
            "TransientUNet", "UNet2D", "UnrolledLCT", "build_model", "load_checkpoint",
-           "model_from_checkpoint"]
+           "model_from_checkpoint", "parse_model_spec"]
