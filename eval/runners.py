@@ -83,7 +83,8 @@ class ModelRunner:
     """A model file: ``.onnx`` in onnxruntime (torch-free) or a ``.pt`` checkpoint in torch.
 
     The capture is fitted to the model's geometry by :func:`nlosnet.infer.fit_capture`
-    (crop, bin, block-sum) or refused with a :class:`~nlosnet.errors.CaptureError`.
+    (crop, bin, block-sum or interleave, rescale) or refused with a
+    :class:`~nlosnet.errors.CaptureError`.
     """
 
     kind = "model"

@@ -3,9 +3,10 @@
 :class:`OnnxModel` opens ``MODEL.onnx`` with its sidecar ``MODEL.onnx.json`` (written by
 :func:`nlosnet.export.export_onnx`), checks the file against the sidecar's sha256 and the
 graph's input against the sidecar's geometry. :func:`fit_capture` brings a compatible capture
-to the model's geometry (crop the time window, sum bins, sum scan-point blocks) and says what
-it did; anything else is refused with a :class:`~nlosnet.errors.CaptureError` that names the
-field. :func:`infer_files` runs a model over files, folders and globs and writes one
+to the model's geometry (crop the time window, sum bins, sum scan-point blocks or serve a
+dense scan as interleaved sub-scans, rescale) and says what it did; anything else is
+refused with a :class:`~nlosnet.errors.CaptureError` that names the field.
+:func:`infer_files` runs a model over files, folders and globs and writes one
 reconstruction file per capture, ``DIR/<capture stem>.h5``, on the capture's own sensor grid
 (``docs/concepts.md``).
 """
@@ -151,7 +152,10 @@ class Fitted:
     ``rows`` / ``cols`` (optional) index the model's map for each of the capture's rows and
     columns (nearest pixel); without them the maps are repeated back over ``space_factor``
     blocks. ``depth_scale`` multiplies the model's depths (a capture rescaled into the
-    model's frame gets its depths back in its own).
+    model's frame gets its depths back in its own). ``phases = p > 1``: the transient is a
+    scan of ``p n x p n`` points of the model's wall, served as ``p^2`` interleaved scans of
+    the model's ``n x n`` (:meth:`inputs`: every ``p``-th point from each offset) whose maps
+    are interleaved back (:meth:`interleave`); ``rows`` / ``cols`` then index that grid.
     """
 
     transient: np.ndarray  # (T, H, W) float32
@@ -160,9 +164,28 @@ class Fitted:
     rows: np.ndarray | None = None
     cols: np.ndarray | None = None
     depth_scale: float = 1.0
+    phases: int = 1
+
+    def inputs(self) -> np.ndarray:
+        """The model's inputs, ``(phases^2, T, n, n)``: the scan itself, or its interleaved
+        sub-scans ``transient[:, a::p, b::p]`` in the order ``(a, b)`` = (0, 0), (0, 1), ..."""
+        p = self.phases
+        return np.stack([self.transient[:, a::p, b::p] for a in range(p) for b in range(p)])
+
+    def interleave(self, maps: np.ndarray) -> np.ndarray:
+        """``(phases^2, n, n)`` maps of :meth:`inputs` -> the ``(p n, p n)`` map (each
+        sub-scan's values at its own points); ``(1, n, n)`` -> ``(n, n)``."""
+        p = self.phases
+        if p == 1:
+            return maps[0]
+        n = maps.shape[-1]
+        out = np.empty((p * n, p * n), maps.dtype)
+        for j in range(p * p):
+            out[j // p::p, j % p::p] = maps[j]
+        return out
 
     def back(self, a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-        """A model's ``(n, n)`` map on the capture's ``shape`` grid."""
+        """A model's map (:meth:`interleave`'s) on the capture's ``shape`` grid."""
         if self.rows is None:
             return repeat_back(a, self.space_factor, shape)
         return a[np.ix_(self.rows, self.cols)]
@@ -184,18 +207,28 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
     confocal capture that does not state its hidden volume and whose signal runs deeper
     than the model's depths at its wall's scale is shrunk to fit them, its scan padded
     inside the model's wall (:func:`signal_scale`; ``docs/concepts.md``, "Signal past a
-    model's window").
+    model's window"). A confocal scan of at least twice the model's points per side is
+    served at twice the model's density (:func:`serve_phases`: interleaved sub-scans),
+    unless it holds too few counts per point.
     """
+    import dataclasses
+
+    counts = whole_counts(cap)  # before the gate writes each point's mean background
     cap, gated = _gate_direct_light(cap)
+    phases, dense = serve_phases(cap, geometry, counts)
+    gated += dense
     cap, falloff = _to_diffuse(cap)
     gated += falloff
+    target = geometry  # the grid the capture is fitted to: the model's, or p times as dense
+    if phases > 1:
+        target = dataclasses.replace(geometry, n_points=geometry.n_points * phases)
     excess = _excess_by_path(cap)  # once: the shrink and the warning both read it
     shrink = signal_scale(cap, geometry, excess)
     try:
         if shrink is not None:
             raise CaptureError("the signal runs deeper than the model's depths",
                                field="transient")
-        fit = fit_exact(cap, geometry, source)
+        fit = fit_exact(cap, target, source)
     except CaptureError as exact:
         if cap.kind != "confocal" or geometry.kind != "confocal":
             raise
@@ -205,13 +238,20 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
                 f"{_path_quantile(excess, SIGNAL_QUANTILE):.3g} m of path, and the model's "
                 f"depths end at {geometry.z_max:g} m ({2 * geometry.z_max:g} m of path "
                 f"straight ahead)")
-            fit = fit_rescaled(cap, geometry, source, scale=shrink, why=why)
+            fit = fit_rescaled(cap, target, source, scale=shrink, why=why)
         except CaptureError as other:
             where = f"field '{other.field}': " if other.field != exact.field else ""
             raise CaptureError(f"{exact.message}; nor can it be rescaled into the model's "
                                f"frame: {where}{other.message}", file=exact.file,
                                field=exact.field) from None
     fit.steps[:0] = gated
+    if phases > 1:
+        n = geometry.n_points
+        fit.phases = phases
+        fit.steps.append(f"served at {phases}x the model's density: the {n * phases}x"
+                         f"{n * phases} scan as {phases * phases} interleaved {n}x{n} scans "
+                         f"(each every other point along both axes, from its own offset), "
+                         f"their maps interleaved back")
     beyond = _share_past_window(excess, geometry, 1.0 / fit.depth_scale)
     if beyond > BEYOND_WARN:
         msg = (f"WARNING: {100 * beyond:.0f} % of the signal above background arrives after "
@@ -225,6 +265,46 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
 
 
 BEYOND_WARN = 0.10  # share of the signal past the model's window that gets a warning
+PHASES = 2  # the density (points per side, over the model's) a dense scan is served at;
+# the only one measured (docs/model_history.md)
+PHASE_MIN_COUNTS = 500.0  # counts above background per scan point to serve it so
+
+
+def whole_counts(cap) -> bool:
+    """Whether ``cap``'s transient holds photon counts (non-negative whole numbers), as a
+    SPAD's histograms and simulated noisy captures do, rather than expected values (a
+    noise-free render)."""
+    tr = np.asarray(cap.transient)
+    return bool(np.issubdtype(tr.dtype, np.integer) or np.array_equal(tr, np.floor(tr)))
+
+
+def serve_phases(cap, g, counts: bool) -> tuple[int, list[str]]:
+    """How densely a model of geometry ``g`` serves ``cap``: :data:`PHASES` when the capture
+    (confocal, square) has at least that many times the model's points per side, else 1;
+    and a step saying why a dense scan is not (``docs/concepts.md``, "Dense scans").
+
+    At ``p`` times the model's density the scan (rescaled or block-summed onto ``p n x p
+    n`` points) is served as ``p^2`` interleaved sub-scans of ``n x n`` points, each the
+    model's own scan shifted by a fraction of its pitch, and their maps interleaved: the
+    maps have the capture's resolution, at ``p^2`` model runs. Each sub-scan keeps its
+    points' counts where a block sum adds ``p^2`` of them, so a capture of counts
+    (:func:`whole_counts`) with fewer than :data:`PHASE_MIN_COUNTS` counts above its
+    background per point (after its direct light is gated) is summed in blocks instead.
+    Chosen on the validation split of 64 x 64 scenes (docs/model_history.md): the 32 x 32
+    default served so had a lower pooled depth RMSE noise-free and at 1e3 photons per
+    point, and a higher one at 1e2.
+    """
+    h, w = cap.grid_shape
+    if cap.kind != "confocal" or g.kind != "confocal" or h != w or h < PHASES * g.n_points:
+        return 1, []
+    if counts:
+        excess = _excess_by_path(cap)
+        per_point = 0.0 if excess is None else float(excess[1].sum()) / (h * w)
+        if per_point < PHASE_MIN_COUNTS:
+            return 1, [f"{h}x{w} points summed in blocks, not served at {PHASES}x the model's "
+                       f"density: {per_point:.3g} counts above background per point, under "
+                       f"{PHASE_MIN_COUNTS:g}"]
+    return PHASES, []
 
 
 def _window_end(g) -> float:
@@ -520,8 +600,8 @@ def fit_rescaled(cap, geometry, source=None, scale: float | None = None,
         if k < n:
             s = k * pitch / side
             steps = [f"shrunk: scaled by {s:.4g} into the model's frame (wall {side:.3g} m "
-                     f"-> {s * side:.3g} m, {k}x{k} of the model's {n}x{n} points, the scan "
-                     f"padded with empty points around it; depths scaled back)"
+                     f"-> {s * side:.3g} m, {k}x{k} of the {n}x{n} points on the model's wall, "
+                     f"the scan padded with empty points around it; depths scaled back)"
                      + (f": {why}" if why else "")]
     _check_depths(cap, g, s, src)
     dt, t0 = cap.delta_t * s, cap.t_start * s
@@ -588,19 +668,25 @@ def infer_captures(captures, model, sources=None) -> list[Reconstruction]:
 
 
 def run_fitted(captures, fits: list[Fitted], model) -> list[Reconstruction]:
-    """The model on captures already fitted to it (:func:`infer_captures`' second half)."""
-    x = np.stack([f.transient for f in fits])
+    """The model on captures already fitted to it (:func:`infer_captures`' second half), as
+    one batch (a capture served as interleaved sub-scans is ``phases^2`` items of it)."""
+    x = np.concatenate([f.inputs() for f in fits])
     t0 = time.perf_counter()
     res = model.run(x)
     dt = (time.perf_counter() - t0) / len(fits)
-    out = []
-    for j, (cap, fit) in enumerate(zip(captures, fits, strict=True)):
-        shape = cap.grid_shape
-        depth = np.asarray(res["depth"][j], np.float32) * np.float32(fit.depth_scale)
+    out, j = [], 0
+    for cap, fit in zip(captures, fits, strict=True):
+        shape, k = cap.grid_shape, fit.phases ** 2
+
+        def mp(name, j=j, k=k, fit=fit):
+            return fit.interleave(np.asarray(res[name][j:j + k]))
+
+        j += k
+        depth = mp("depth").astype(np.float32) * np.float32(fit.depth_scale)
         out.append(Reconstruction(
             model.method, fit.back(depth, shape),
-            fit.back(np.asarray(res["albedo"][j], np.float32), shape),
-            fit.back(np.asarray(res["mask_logit"][j]) > 0, shape), dt,
+            fit.back(mp("albedo").astype(np.float32), shape),
+            fit.back(mp("mask_logit") > 0, shape), dt,
             metadata={**model.info, "fitted": fit.steps,
                       **({"depth_scale": fit.depth_scale} if fit.depth_scale != 1 else {})},
             sensor_grid=cap.sensor_grid_xyz))

@@ -74,6 +74,52 @@ def test_other_scan_densities_are_resampled_conserving_counts(n):
     assert back.shape == (n, n) and back[0, 0] == 0 and back[-1, -1] == 63
 
 
+def _peaked(n, peak, counts, seed=0):
+    """An ``n x n`` scan of the 1 m wall whose every point sees one return (bin 30, about
+    ``5 peak`` in all over a background of 0.05 a bin): expected values, or Poisson counts."""
+    t = np.arange(64, dtype=np.float64)[:, None, None]
+    y = 0.05 + peak * np.exp(-0.5 * ((t - 30) / 2.0) ** 2) * np.ones((1, n, n))
+    if counts:
+        y = np.random.default_rng(seed).poisson(y)
+    return Capture(transient=y.astype(np.float32), kind="confocal",
+                   sensor_grid_xyz=wall_grid(1.0, n), delta_t=0.04)
+
+
+@pytest.mark.parametrize("n", [16, 24, 48])
+def test_a_dense_scan_with_counts_to_spare_is_served_at_twice_the_density(n):
+    """At least twice the model's points per side, and expected values (a noise-free
+    render) or enough counts a point: fitted onto 2n x 2n points (counts conserved) and
+    served as four interleaved n x n sub-scans whose maps interleave back on that grid."""
+    from nlosnet.infer import PHASE_MIN_COUNTS, whole_counts
+
+    for cap in (_peaked(n, 0.3, counts=False), _peaked(n, 200.0, counts=True)):
+        assert whole_counts(cap) == (cap.transient.max() > 1)
+        fit = fit_capture(cap, G)
+        assert fit.phases == 2 and fit.transient.shape == (64, 16, 16), fit.steps
+        assert "served at 2x the model's density" in fit.steps[-1]
+        np.testing.assert_allclose(fit.transient.sum(), cap.transient.sum(), rtol=1e-5)
+        x = fit.inputs()
+        assert x.shape == (4, 64, 8, 8)
+        np.testing.assert_array_equal(x[1], fit.transient[:, 0::2, 1::2])
+        np.testing.assert_array_equal(fit.interleave(x[:, 30]), fit.transient[30])
+        marks = np.arange(4 * 64, dtype=np.float32).reshape(4, 8, 8)
+        full = fit.interleave(marks)  # each sub-scan's value lands on its own points
+        assert full[1, 0] == marks[2, 0, 0] and full[1, 3] == marks[3, 0, 1]
+        back = fit.back(full, (n, n))
+        assert back.shape == (n, n) and back[0, 0] == marks[0, 0, 0]
+    # too few counts a point: the blocks are summed (4 counts a sub-scan point cut the noise)
+    few = _peaked(n, 20.0, counts=True)
+    fit = fit_capture(few, G)
+    assert fit.phases == 1 and fit.transient.shape == (64, 8, 8) and len(fit.inputs()) == 1
+    assert any("summed in blocks" in s and f"under {PHASE_MIN_COUNTS:g}" in s
+               for s in fit.steps), fit.steps
+
+
+def test_a_scan_under_twice_the_models_density_is_not_interleaved():
+    fit = fit_capture(_peaked(12, 0.3, counts=False), G)
+    assert fit.phases == 1 and fit.transient.shape == (64, 8, 8)
+
+
 def test_direct_light_is_gated():
     cap = _capture(dt=0.01, n_bins=256)
     cap = cap.replace(metadata={"direct_light_path_m": 0.2})
@@ -139,7 +185,7 @@ def test_a_signal_deeper_than_the_models_depths_is_shrunk_into_them():
     to whole model pixels), its scan padded with empty points around the model's centre."""
     fit = fit_capture(_with_return(150), G)  # path 3.0 m: s = 2.4 / 3.0 -> 6 of 8 pixels
     assert fit.depth_scale == pytest.approx(1 / 0.75)
-    assert "6x6 of the model's 8x8 points" in fit.steps[0], fit.steps
+    assert "6x6 of the 8x8 points on the model's wall" in fit.steps[0], fit.steps
     assert not any("WARNING" in s for s in fit.steps)
     t = fit.transient
     pad = np.ones((8, 8), bool)

@@ -266,7 +266,8 @@ def test_infer_fits_captures_and_writes_maps_on_their_own_grid(exported, tmp_pat
                     "--batch", "2", "--threads", "1", "--no-progress")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "time cropped to bins [0, 128) of 148" in proc.stdout
-    assert "2 bins of 0.015 m summed" in proc.stdout and "2x2 scan points summed" in proc.stdout
+    assert "2 bins of 0.015 m summed" in proc.stdout
+    assert "served at 2x the model's density" in proc.stdout  # 1e3 counts a point
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted(["fine.h5", "fine.png", "plain.h5", "plain.png",
                             *[f"set_{i:05d}{e}" for i in range(n) for e in (".h5", ".png")]])
@@ -276,9 +277,16 @@ def test_infer_fits_captures_and_writes_maps_on_their_own_grid(exported, tmp_pat
     assert rec.metadata["fitted"] and rec.metadata["model_sha256"]
     model = OnnxModel(path)
     fit = fit_capture(fine, model.geometry)
-    direct = model.run(fit.transient)["depth"][0]
-    np.testing.assert_allclose(rec.depth[::2, ::2], direct, atol=1e-6)  # batch 2 vs 1
-    np.testing.assert_array_equal(rec.depth[::2, ::2], rec.depth[1::2, 1::2])
+    assert fit.phases == 2 and fit.transient.shape == (model.geometry.n_bins, 16, 16)
+    direct = model.run(fit.inputs())["depth"]  # the four interleaved 8 x 8 sub-scans
+    for j, (a, b) in enumerate([(0, 0), (0, 1), (1, 0), (1, 1)]):
+        np.testing.assert_allclose(rec.depth[a::2, b::2], direct[j], atol=1e-6)
+    assert not np.array_equal(rec.depth[::2, ::2], rec.depth[1::2, 1::2])  # not 2 x 2 blocks
+    # with few counts a point the blocks are summed, and the maps repeated back over them
+    sparse = fit_capture(fine.replace(transient=np.floor(fine.transient / 8)), model.geometry)
+    assert sparse.phases == 1 and sparse.transient.shape == (model.geometry.n_bins, 8, 8)
+    assert any("summed in blocks" in s and "counts above background" in s
+               for s in sparse.steps), sparse.steps
     same = [read_reconstruction(out / f"set_{i:05d}.h5").depth for i in range(n)]
     np.testing.assert_allclose(same[0], same[2], atol=1e-6)  # batch of 2, then of 1
 
