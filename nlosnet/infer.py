@@ -267,13 +267,13 @@ def fit_capture(cap, geometry, source=None) -> Fitted:
 BEYOND_WARN = 0.10  # share of the signal past the model's window that gets a warning
 PHASES = 2  # the density (points per side, over the model's) a dense scan is served at;
 # the only one measured (docs/model_history.md)
-PHASE_MIN_COUNTS = 500.0  # counts above background per scan point to serve it so
+PHASE_MIN_COUNTS = 150.0  # counts above background per scan point to serve it so
 
 
 def whole_counts(cap) -> bool:
-    """Whether ``cap``'s transient holds photon counts (non-negative whole numbers), as a
-    SPAD's histograms and simulated noisy captures do, rather than expected values (a
-    noise-free render)."""
+    """Whether ``cap``'s transient holds photon counts (whole numbers), as a SPAD's
+    histograms and simulated noisy captures do, rather than expected values (a noise-free
+    render)."""
     tr = np.asarray(cap.transient)
     return bool(np.issubdtype(tr.dtype, np.integer) or np.array_equal(tr, np.floor(tr)))
 

@@ -283,7 +283,7 @@ def test_infer_fits_captures_and_writes_maps_on_their_own_grid(exported, tmp_pat
         np.testing.assert_allclose(rec.depth[a::2, b::2], direct[j], atol=1e-6)
     assert not np.array_equal(rec.depth[::2, ::2], rec.depth[1::2, 1::2])  # not 2 x 2 blocks
     # with few counts a point the blocks are summed, and the maps repeated back over them
-    sparse = fit_capture(fine.replace(transient=np.floor(fine.transient / 8)), model.geometry)
+    sparse = fit_capture(fine.replace(transient=np.floor(fine.transient / 16)), model.geometry)
     assert sparse.phases == 1 and sparse.transient.shape == (model.geometry.n_bins, 8, 8)
     assert any("summed in blocks" in s and "counts above background" in s
                for s in sparse.steps), sparse.steps

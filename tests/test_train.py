@@ -273,6 +273,14 @@ def test_depth_norms_and_a_soft_argmax_head():
         pytest.approx(0.05 * (0.4 - 0.025) / 2, abs=1e-6)
     with pytest.raises(ValueError, match="depth_norm"):
         losses(pred, depth, depth, mask, {**w, "depth_norm": "l3"})
+    # the albedo off the true mask, pulled to 0 with its own weight; on the mask unchanged
+    lit = pred.clone()
+    lit[:, 1] = 0.3  # 0.3 everywhere: on the 8 masked pixels it is the truth
+    base = {**w, "depth": 0.0, "albedo": 1.0, "depth_norm": "l1"}
+    assert losses(lit, depth, torch.full((1, 4, 4), 0.3), mask, base).item() == \
+        pytest.approx(0.0, abs=1e-7)
+    assert losses(lit, depth, torch.full((1, 4, 4), 0.3), mask,
+                  {**base, "albedo_off": 2.0}).item() == pytest.approx(2.0 * 0.3, abs=1e-6)
     head = MapsHead(0.3, 0.9, depth_bins=6)  # slab centres 0.35, 0.45, ... 0.85
     raw = torch.zeros(1, 8, 1, 1)
     raw[0, 2] = 50.0  # all the weight on the third slab

@@ -39,7 +39,8 @@ Keys::
             the bars are stated in, mse its square (hard batches weigh more), l1 favours the
             MAE), huber_m (the Huber transition, m),
             depth_ce (weight of a cross-entropy on the soft-argmax depth distribution;
-            models with a slab head only)
+            models with a slab head only), albedo_off (weight of the mean albedo off the
+            true mask, where the truth is 0)
     seed, threads
 """
 
@@ -58,7 +59,7 @@ DEFAULT = {
               "time_budget_min": None, "fit_budget": False,
               "channels_last": False},
     "loss": {"depth": 1.0, "albedo": 0.5, "mask": 0.3, "depth_norm": "l1", "huber_m": 0.05,
-             "depth_ce": 0.0},
+             "depth_ce": 0.0, "albedo_off": 0.0},
     "seed": 0,
     "threads": None,
 }

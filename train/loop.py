@@ -96,7 +96,8 @@ def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict,
            logits: torch.Tensor | None = None, z: torch.Tensor | None = None
            ) -> torch.Tensor:
     """Masked depth (L1, RMSE or Huber, in m) + masked L1 albedo + BCE mask (weights and the
-    depth norm from the config's ``loss`` section), plus ``depth_ce`` times
+    depth norm from the config's ``loss`` section), plus ``albedo_off`` times the mean
+    albedo off the true mask (the truth there is 0: no surface) and ``depth_ce`` times
     :func:`depth_distribution_loss` when the model's slab ``logits`` and centres ``z`` are
     given."""
     m = mask.float()
@@ -117,6 +118,10 @@ def losses(pred: torch.Tensor, depth, albedo, mask, weights: dict,
     l_alb = ((pred[:, 1] - albedo).abs() * m).sum() / denom
     l_mask = F.binary_cross_entropy_with_logits(pred[:, 2], m)
     total = weights["depth"] * l_depth + weights["albedo"] * l_alb + weights["mask"] * l_mask
+    w_off = float(weights.get("albedo_off") or 0.0)
+    if w_off:
+        off = 1.0 - m
+        total = total + w_off * (pred[:, 1].abs() * off).sum() / off.sum().clamp_min(1.0)
     w_ce = float(weights.get("depth_ce") or 0.0)
     if w_ce and logits is not None:
         total = total + w_ce * depth_distribution_loss(logits, z, depth, mask)
