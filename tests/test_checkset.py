@@ -12,6 +12,25 @@ from data_gen.config import ConfigError
 from nlosnet.geometry import DEFAULT_GEOMETRY, CaptureGeometry
 
 
+def test_calibration_planes_are_other_plates_than_the_check_sets():
+    """bench/calibration_planes.yaml (for choosing the refinement's settings) holds plates
+    parallel to the wall across the depth range, none at a check-set plate's depth and
+    size, each valid at the shipped geometry."""
+    from pathlib import Path
+
+    cal = load_scenes(Path(__file__).resolve().parents[1] / "bench" / "calibration_planes.yaml")
+    check = {(o["position"][2], str(o["size"])) for s in load_scenes() for o in s["objects"]
+             if o["shape"] == "rect" and not o.get("rotation")}
+    depths = []
+    for s in cal:
+        spec = scene_spec(s, DEFAULT_GEOMETRY)
+        (o,) = s["objects"]
+        assert o["shape"] == "rect" and not o.get("rotation") and s["depth"]
+        assert spec["volume"]["z_min"] < o["position"][2] < spec["volume"]["z_max"]
+        assert (o["position"][2], str(o["size"])) not in check
+        depths.append(o["position"][2])
+    assert len(cal) == 11 and min(depths) <= 0.4 and max(depths) >= 1.0
+
 def test_every_scene_is_valid_at_the_default_geometry_and_states_its_depth():
     scenes = load_scenes()
     assert len(scenes) >= 18 and len({s["name"] for s in scenes}) == len(scenes)
