@@ -31,6 +31,25 @@ def test_calibration_planes_are_other_plates_than_the_check_sets():
         depths.append(o["position"][2])
     assert len(cal) == 11 and min(depths) <= 0.4 and max(depths) >= 1.0
 
+def test_the_hand_placed_validation_set_is_other_scenes_than_the_check_sets():
+    """data_gen/checkset/validation.yaml (for choosing between runs) is written like the
+    check set and valid at the shipped geometry, with no scene name and no placed object
+    in common with it."""
+    from pathlib import Path
+
+    val = load_scenes(Path(__file__).resolve().parents[1] / "data_gen" / "checkset"
+                      / "validation.yaml")
+    check = load_scenes()
+    placed = {json.dumps(o, sort_keys=True) for s in check for o in s["objects"]}
+    assert len(val) >= 18 and len({s["name"] for s in val}) == len(val)
+    assert not {s["name"] for s in val} & {s["name"] for s in check}
+    for s in val:
+        spec = scene_spec(s, DEFAULT_GEOMETRY)
+        assert spec["capture"]["n_points"] == 32 and s["depth"]
+        assert not {json.dumps(o, sort_keys=True) for o in s["objects"]} & placed, s["name"]
+    shapes = {o["shape"] for s in val for o in s["objects"]}
+    assert {"rect", "letter", "digit", "sphere", "cube", "cylinder"} <= shapes
+
 def test_every_scene_is_valid_at_the_default_geometry_and_states_its_depth():
     scenes = load_scenes()
     assert len(scenes) >= 18 and len({s["name"] for s in scenes}) == len(scenes)
