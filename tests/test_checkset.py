@@ -16,9 +16,9 @@ def test_calibration_planes_are_other_plates_than_the_check_sets():
     """bench/calibration_planes.yaml (for choosing the refinement's settings) holds plates
     parallel to the wall across the depth range, none at a check-set plate's depth and
     size, each valid at the shipped geometry."""
-    from pathlib import Path
+    from conftest import REPO
 
-    cal = load_scenes(Path(__file__).resolve().parents[1] / "bench" / "calibration_planes.yaml")
+    cal = load_scenes(REPO / "bench" / "calibration_planes.yaml")
     check = {(o["position"][2], str(o["size"])) for s in load_scenes() for o in s["objects"]
              if o["shape"] == "rect" and not o.get("rotation")}
     depths = []
@@ -31,14 +31,14 @@ def test_calibration_planes_are_other_plates_than_the_check_sets():
         depths.append(o["position"][2])
     assert len(cal) == 11 and min(depths) <= 0.4 and max(depths) >= 1.0
 
+
 def test_the_hand_placed_validation_set_is_other_scenes_than_the_check_sets():
     """data_gen/checkset/validation.yaml (for choosing between runs) is written like the
     check set and valid at the shipped geometry, with no scene name and no placed object
     in common with it."""
-    from pathlib import Path
+    from data_gen.checkset import SCENES
 
-    val = load_scenes(Path(__file__).resolve().parents[1] / "data_gen" / "checkset"
-                      / "validation.yaml")
+    val = load_scenes(SCENES.with_name("validation.yaml"))
     check = load_scenes()
     placed = {json.dumps(o, sort_keys=True) for s in check for o in s["objects"]}
     assert len(val) >= 18 and len({s["name"] for s in val}) == len(val)
@@ -49,6 +49,7 @@ def test_the_hand_placed_validation_set_is_other_scenes_than_the_check_sets():
         assert not {json.dumps(o, sort_keys=True) for o in s["objects"]} & placed, s["name"]
     shapes = {o["shape"] for s in val for o in s["objects"]}
     assert {"rect", "letter", "digit", "sphere", "cube", "cylinder"} <= shapes
+
 
 def test_every_scene_is_valid_at_the_default_geometry_and_states_its_depth():
     scenes = load_scenes()
