@@ -70,6 +70,26 @@ def test_slope_is_zero_on_flat_surfaces_and_their_edges_and_tan_on_tilted_ones()
     torch.testing.assert_close(depth_slope(tilted, pitch), torch.full_like(tilted, math.tan(a)))
 
 
+def test_short_moves_are_kept_on_tilted_surfaces_and_long_ones_only_on_flat_ones():
+    """The gate (``PeakRefine.forward``): off a flat surface a move of at most ``near`` is
+    kept and a longer one is not; on a flat surface both are."""
+    g = CaptureGeometry(n_points=16)
+    ref = PeakRefine(g)
+    x = (torch.arange(16, dtype=torch.float64) + 0.5) * ref.pitch
+    v = ref.lct.v_centres.double()
+    for slope in (0.3, 0.0):
+        true = (0.6 + slope * x).view(1, 1, 1, 16).expand(1, 1, 16, 16)
+        prof = torch.exp(-0.5 * ((v.sqrt().view(1, -1, 1, 1) - true) / 0.006) ** 2)
+        ref.profile = lambda tau, prof=prof: prof  # the LCT's profile, peaked on the surface
+        for off in (0.005, 0.02):
+            got = ref(true + off, None)
+            err = (got - true).abs().max().item()
+            if slope == 0.0 or off <= ref.near:
+                assert err < 1e-3, (slope, off, err)
+            else:
+                torch.testing.assert_close(got, true + off)  # the model's depth stays
+
+
 def _plane_capture(z: float, geometry: CaptureGeometry):
     from nlosnet.default_scene import render_scene, scene_ground_truth
 
@@ -126,6 +146,8 @@ def test_refine_is_an_eval_only_option_of_the_physics_model():
         PeakRefine(g, lateral=3)
     with pytest.raises(ValueError, match="window"):
         PeakRefine(g, window=0)
+    with pytest.raises(ValueError, match="near"):
+        PeakRefine(g, near=0.05)
 
 
 def test_a_shipped_model_loads_without_its_refinement_for_comparison():

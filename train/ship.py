@@ -148,7 +148,8 @@ def main() -> int:
                          "not (model.options.albedo_in_mask; physics family; default: the "
                          "run's)")
     ap.add_argument("--refine", type=float, metavar="M",
-                    help="move each flat pixel's depth to the LCT's peak within M metres "
+                    help="move each pixel's depth to the LCT's peak within M metres, "
+                         "kept where the map is flat or the move short "
                          "(model.options.refine; 0: off; physics family)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None

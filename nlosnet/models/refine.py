@@ -109,24 +109,27 @@ class PeakRefine(nn.Module):
     axis) gives the magnitude of the volume on its own grid (:meth:`~baselines.lct.LCT.
     forward_v`), each block's profile standing for its points. Each pixel's depth moves to
     that profile's peak within ``window`` (m) of the model's depth, and the move is kept
-    where the refined depth map is flat (:func:`depth_slope` at most ``max_slope``): the LCT
-    places a surface parallel to the wall at the bin floor, while on a tilted or curved
-    surface, seen through the wall's limited aperture, its peak lies off the surface by up to
-    a few centimetres, where a model trained on such surfaces does better. Parameter-free: a
-    model option at inference (``LCTNet(refine=window)``), never seen in training.
+    where the refined depth map is flat (:func:`depth_slope` at most ``max_slope``) or where
+    it is short (at most ``near`` m): the LCT places a surface parallel to the wall at the
+    bin floor, while on a tilted or curved surface, seen through the wall's limited aperture,
+    its peak may lie off the surface by up to a few centimetres, where a model trained on
+    such surfaces does better; within ``near`` of the model's depth the peak is trusted on
+    any surface. Parameter-free: a model option at inference (``LCTNet(refine=window)``),
+    never seen in training.
 
     The defaults and why (docs/concepts.md, "Depth refined at the LCT's peak"): 2-bin sums
     with 2 cells per bin (the grid is uniform in ``d^2``, so with one cell per bin of 2 cm
     a cell spans 1.6 cm of depth at 0.4 m and near planes come back up to 5 mm short; the
     model's own 4-bin LCT leaves up to 4 mm), every scan point (``lateral = 2`` costs a
     quarter and leaves a mean RMSE of 3.4-4.5 mm on planes where 1 leaves 1.8-3.2), a 4 cm
-    window (at the edges of a plate the models' depth is off by 2 cm and more) and a slope
-    bound of 0.05 (a plane tilted by under 3 degrees).
+    window (at the edges of a plate the models' depth is off by 2 cm and more), a slope
+    bound of 0.05 (a plane tilted by under 3 degrees) and short moves of at most 7.5 mm kept
+    on any surface (longer ones off flat surfaces cost validation RMSE).
     """
 
     def __init__(self, geometry: CaptureGeometry, window: float = 0.04,
                  time_binning: int = 2, oversample: float = 2.0, lateral: int = 1,
-                 snr: float = 10.0, max_slope: float = 0.05):
+                 snr: float = 10.0, max_slope: float = 0.05, near: float = 0.0075):
         super().__init__()
         from baselines.geometry import Scan
         from baselines.lct import LCT
@@ -148,6 +151,10 @@ class PeakRefine(nn.Module):
                        snr=snr, oversample=oversample)  # its depth planes go unused
         self.k_bg = early_bins(g)
         self.max_slope, self.pitch = float(max_slope), g.wall_size / g.n_points
+        self.near = float(near)
+        if not 0 <= self.near <= self.window:
+            raise ValueError(f"refine near: expected 0 <= near <= window = {window} m, "
+                             f"got {near}")
 
     def profile(self, tau: torch.Tensor) -> torch.Tensor:
         """``(B, T, H, W) -> (B, M, H, W)``: the magnitude of the LCT volume on its grid
@@ -162,4 +169,6 @@ class PeakRefine(nn.Module):
 
     def forward(self, depth: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         refined = local_peak_depth(depth, self.profile(tau), self.lct.v_centres, self.window)
-        return torch.where(depth_slope(refined, self.pitch) <= self.max_slope, refined, depth)
+        keep = (depth_slope(refined, self.pitch) <= self.max_slope) | (
+            (refined - depth).abs() <= self.near)
+        return torch.where(keep, refined, depth)

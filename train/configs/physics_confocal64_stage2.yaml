@@ -2,10 +2,11 @@
 # stage's weights (train/configs/physics_confocal64.yaml, runs/p64) fine-tuned on 1400
 # fresh scenes of the same draw (seed 9; the first stage's were seed 6), with the same
 # sensor and borders, at half the first stage's learning rate, in a 25-minute budget on
-# 2 cores. NOT SHIPPED (yet): better on both validation sets and the test split, worse on
-# the check set and the S-U capture (docs/model_history.md, "A second stage for the 64 x 64
-# model"). The run recorded there started from the shipped weights
-# (nlosnet/zoo/physics_confocal64.pt, the same weights as runs/p64/best.pt).
+# 2 cores. Shipped as nlosnet/zoo/physics_confocal64 (docs/model_history.md, "The second
+# stage shipped"): better on both validation sets (the training draw's and the hand-placed
+# data_gen/checkset/validation.yaml) and the test split, worse on the check set and the S-U
+# capture, the reports. The run recorded there started from the first stage as then
+# shipped (the same weights as runs/p64/best.pt).
 #   nlosnet data-gen --config data_gen/configs/broad64_train.yaml --n 120 --split val \
 #       --seed 7 --out data/broad64_7_val.h5 --workers 2
 #   nlosnet data-gen --config data_gen/configs/broad64_train.yaml --n 1400 --split train \
