@@ -422,6 +422,25 @@ def test_an_option_override_keeps_the_files_other_options(data):
                                                                               "planes": 8}
 
 
+@pytest.mark.parametrize("path", sorted((REPO / "train" / "configs").glob("*.yaml")),
+                         ids=lambda p: p.stem)
+def test_every_committed_config_passes_the_config_check(path):
+    """Each recipe under train/configs still parses and passes :func:`train.config.check`
+    (its model builds from the options it names), so that none rots as the keys change. A
+    later stage starts from an earlier stage's run (``model.init`` under ``runs/``), which
+    a clean clone does not have: it is checked with that key cleared."""
+    import yaml
+
+    from train.config import load
+
+    init = (yaml.safe_load(path.read_text()).get("model") or {}).get("init")
+    later_stage = isinstance(init, str) and init.startswith("runs/")
+    cfg = load(path, ["model.init=null"] if later_stage else ())
+    build_model(cfg["model"]["family"], CaptureGeometry(), **cfg["model"]["options"])
+    if init and not later_stage:  # a committed checkpoint: the zoo's
+        assert (REPO / init).is_file()
+
+
 def test_a_model_refuses_a_capture_of_another_geometry():
     from nlosnet.capture import Capture
     from nlosnet.errors import CaptureError
