@@ -23,6 +23,9 @@ Two implementations of the same operator (:meth:`LCT.set_impl`): ``'fft'`` (``to
 and sparse resampling matrices, the default) and ``'matmul'`` (dense resampling and real DFT
 matrices on the padded grid, exact to rounding): only matrix products, so the layer exports
 to ONNX as ``MatMul`` nodes, which ONNX Runtime runs far faster on a CPU than its ``DFT``.
+Across the wall the kernel is even (the cone depends on ``r^2``), so its spectrum is even in
+both wall frequencies and each wall axis needs only a real transform of cosines and sines
+(:func:`even_matrices`) where a DFT of complex data would take twice the products.
 """
 
 from __future__ import annotations
@@ -132,6 +135,36 @@ def dft_matrices(n: int, length: int, *, real: bool = False) -> dict[str, torch.
     out["gc"] = (torch.cos(ang) * wk[:, None]).T / length  # (n, K)
     out["gs"] = (-torch.sin(ang) * wk[:, None]).T / length
     return out
+
+
+def even_matrices(n: int, length: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The real transform that stands for a length-``length`` DFT of ``n`` leading samples
+    (zero-padded) where the spectrum it is multiplied by is even (``K[k] = K[length - k]``),
+    and each row's frequency (float64, int64).
+
+    Returns ``T (length, n)`` and ``k (length,)``: rows ``cos(2 pi k j / length)`` for ``k = 0
+    .. length // 2``, then ``sin(2 pi k j / length)`` for ``k = 1 .. (length - 1) // 2``. With
+    ``K`` even, the cropped circular convolution ``crop(ifft(K fft(pad(x))))`` is ``T^T
+    diag(K[k] w / length) T x``, ``w`` 1 on the rows of ``k = 0`` and ``k = length / 2`` and 2
+    on the others: the sine parts of ``k`` and ``length - k`` cancel and their cosine parts
+    add. Real matrices on a real signal, where the DFT gives complex values: along two wall
+    axes of complex data (after a DFT along another axis) half the products of complex DFTs.
+    """
+    kc = torch.arange(length // 2 + 1, dtype=torch.float64)
+    ks = torch.arange(1, (length - 1) // 2 + 1, dtype=torch.float64)
+    j = torch.arange(n, dtype=torch.float64)
+    ang = lambda k: 2 * math.pi * torch.outer(k, j).remainder(length) / length  # noqa: E731
+    t = torch.cat([torch.cos(ang(kc)), torch.sin(ang(ks))])
+    return t, torch.cat([kc, ks]).long()
+
+
+def even_weights(length: int, k: torch.Tensor) -> torch.Tensor:
+    """The weight ``w / length`` of each row of :func:`even_matrices` of frequency ``k``."""
+    w = torch.full((k.numel(),), 2.0, dtype=torch.float64, device=k.device)
+    w[k == 0] = 1.0
+    if length % 2 == 0:
+        w[(k == length // 2)] = 1.0
+    return w / length
 
 
 class LCT(LinearOperator, nn.Module):
@@ -274,84 +307,107 @@ class LCT(LinearOperator, nn.Module):
         return self._spectrum("kernel", torch.float64, "cpu")
 
     # ------------------------------------------------------------------ helpers
-    def _dense_get(self, name: str, dt: torch.dtype, device) -> torch.Tensor:
+    def _dense_get(self, name: str, dt: torch.dtype, device):
+        """The dense constants of impl ``'matmul'`` in ``dt`` on ``device``, built on first
+        use: ``spec_KIND`` the spectrum on the rows of :func:`even_matrices` (real and
+        imaginary parts, ``(Kv, Ly, Lx)``, the rows' weights folded in), ``dftv`` the real
+        DFT along v (:func:`dft_matrices`), ``even_y`` / ``even_x`` the wall axes'
+        transforms, or a resampling matrix by its buffer's name."""
         key = (name, dt, str(device))
         if key not in self._dense:
-            if name.startswith("spec"):  # spec_K: (Lv, Ly Kx); specv_K: (Kv, Ly, Lx)
-                half, kind = (0, name[6:]) if name.startswith("specv_") else (2, name[5:])
-                spec = self._spectrum(kind, dt, device, half)
-                spec = spec.reshape(self.pad[0], -1) if half == 2 else spec
-                self._dense[key] = (spec.real, spec.imag)
-            elif name.startswith("dft"):  # dft{r,c}_AXIS: a real or a complex DFT
-                axis = int(name[5:])
-                n = (self.m, *self.hw)[axis]
-                mats = dft_matrices(n, self.pad[axis], real=name[3] == "r")
+            (lv, ly, lx), (m, (h, w)) = self.pad, (self.m, self.hw)
+            if name.startswith("spec_"):
+                spec = self._spectrum(name[5:], dt, device, half=0)  # (Kv, Ly, Lx)
+                ky = even_matrices(h, ly)[1].to(device)
+                kx = even_matrices(w, lx)[1].to(device)
+                wts = even_weights(ly, ky)[:, None] * even_weights(lx, kx)[None, :]
+                spec = spec[:, ky][:, :, kx] * wts.to(dtype=dt, device=device)
+                self._dense[key] = (spec.real.contiguous(), spec.imag.contiguous())
+            elif name.startswith("dftv"):  # dftv[:PRE][:POST]: resamplings fused in
+                _, pre, post = (name.split(":") + ["", ""])[:3]
+                mats = dft_matrices(m, lv, real=True)
+                if pre:  # (Kv, M) @ (M, n): the DFT of the resampled input
+                    a = getattr(self, pre).to_dense()
+                    mats["c"], mats["s"] = mats["c"] @ a, mats["s"] @ a
+                if post:  # (Z, M) @ (M, Kv): the inverse resampled
+                    a = getattr(self, post).to_dense()
+                    mats["gc"], mats["gs"] = a @ mats["gc"], a @ mats["gs"]
                 self._dense[key] = {k: v.to(dtype=dt, device=device) for k, v in mats.items()}
+            elif name.startswith("even_"):
+                n, length = (h, ly) if name == "even_y" else (w, lx)
+                t = even_matrices(n, length)[0]
+                self._dense[key] = (t.to(dtype=dt, device=device),
+                                    t.T.contiguous().to(dtype=dt, device=device))
             else:
                 self._dense[key] = getattr(self, name).to_dense().to(dtype=dt, device=device)
         return self._dense[key]
 
-    @property
-    def half_axis(self) -> int:
-        """The axis of the padded grid ``(v, y, x)`` that :meth:`_matmul_apply` keeps as a
-        half spectrum: x (2) or v (0), whichever makes fewer multiplications. Dense DFTs cost
-        the product of an axis's input and output lengths, so the axis that is transformed
-        first as a real signal should be the one whose complex transform would cost most:
-        v when the squared-distance grid is long next to the wall's grid (a fine LCT), x
-        otherwise."""
-        (lv, ly, lx), (m, (h, w)) = self.pad, (self.m, self.hw)
-        kx, kv = lx // 2 + 1, lv // 2 + 1
-        along_x = m * h * w * kx + 2 * m * ly * h * kx + 2 * lv * m * ly * kx
-        along_v = kv * m * h * w + 2 * kv * ly * h * w + 2 * kv * ly * w * lx
-        return 0 if along_v < along_x else 2
+    def _v_lengths(self, pre: str | None, post: str | None) -> tuple[int, int]:
+        """The v-axis lengths in and out of :meth:`_matmul_apply` with these resamplings."""
+        n, m, nz = self.k1 - self.k0, self.m, int(self.z.numel())  # Python ints: no shape
+        shapes = {"resample": (m, n), "resample_t": (n, m), "unresample": (nz, m),  # ops
+                  "unresample_t": (m, nz)}  # on the sparse buffers in an export's trace
+        return (m if pre is None else shapes[pre][1]), (m if post is None else shapes[post][0])
 
-    def _matmul_apply(self, x: torch.Tensor, kind: str, half: int | None = None) -> torch.Tensor:
-        """:meth:`_fft_apply` as real matrix products: DFTs along the three axes (one of them,
-        ``half``, default :attr:`half_axis`, as a half spectrum of a real signal), the
-        spectrum, and the inverse DFTs cropped to the unpadded grid."""
-        if (self.half_axis if half is None else half) == 0:
-            return self._matmul_apply_v(x, kind)
+    def v_first(self, pre: str | None = None, post: str | None = None) -> bool:
+        """The order :meth:`_matmul_apply` takes by default, whichever makes fewer
+        multiplications: True, the real DFT along v first and the wall's transforms on its
+        complex output (a long squared-distance grid next to the wall's, as in a fine LCT);
+        False, the wall's transforms first on the real input and the real DFT along v on the
+        padded wall (a short grid)."""
+        (lv, ly, lx), (h, w) = self.pad, self.hw
+        n_in, n_out = self._v_lengths(pre, post)
+        kv = lv // 2 + 1
+        wall = ly * h * w + ly * w * lx  # one real pass of both wall transforms, per slice
+        v_first = 2 * kv * (n_in + n_out) * h * w + 4 * kv * wall
+        wall_first = (n_in + n_out) * wall + 2 * kv * (n_in + n_out) * ly * lx
+        return v_first <= wall_first
+
+    def _matmul_apply(self, x: torch.Tensor, kind: str, v_first: bool | None = None,
+                      pre: str | None = None, post: str | None = None) -> torch.Tensor:
+        """:meth:`_fft_apply` as real matrix products: the real DFT along v
+        (:func:`dft_matrices`), the even transforms across the wall (:func:`even_matrices`:
+        the kernel is even in both wall offsets), the spectrum on their rows, and the
+        inverses cropped to the unpadded grid; ``v_first`` (default :meth:`v_first`) picks
+        the order. ``pre`` / ``post``: the names of resampling matrices along v applied
+        before / after (:meth:`_convolve`), fused into the DFT matrices (one product less each,
+        on the shorter of the two grids). Batch reshapes use -1: no shape ops in an
+        export."""
         dt, dev = x.dtype, x.device
-        fv, fy, fx = (self._dense_get(f"dft{'r' if a == 2 else 'c'}_{a}", dt, dev)
-                      for a in range(3))
-        sr, si = self._dense_get(f"spec_{kind}", dt, dev)
-        m = self.m  # batch reshapes use -1: no shape ops in an export
-        ly, kx = self.pad[1], fx["c"].shape[0]
-        xr, xi = x @ fx["c"].T, x @ fx["s"].T  # (B, M, H, Kx)
-        yr = fy["c"] @ xr - fy["s"] @ xi  # (B, M, Ly, Kx)
-        yi = fy["c"] @ xi + fy["s"] @ xr
-        yr, yi = yr.reshape(-1, m, ly * kx), yi.reshape(-1, m, ly * kx)
-        vr = fv["c"] @ yr - fv["s"] @ yi  # (B, Lv, Ly Kx)
-        vi = fv["c"] @ yi + fv["s"] @ yr
+        fv = self._dense_get(f"dftv:{pre or ''}:{post or ''}", dt, dev)
+        ty, ty_t = self._dense_get("even_y", dt, dev)  # (Ly, H), (H, Ly)
+        tx, tx_t = self._dense_get("even_x", dt, dev)  # (Lx, W), (W, Lx)
+        sr, si = self._dense_get(f"spec_{kind}", dt, dev)  # (Kv, Ly, Lx)
+        (h, w), kv = self.hw, fv["c"].shape[0]
+        n_in, n_out = self._v_lengths(pre, post)
+        ly, lx = ty.shape[0], tx.shape[0]
+        if self.v_first(pre, post) if v_first is None else v_first:
+            flat = x.reshape(-1, n_in, h * w)
+            ar = (fv["c"] @ flat).reshape(-1, kv, h, w)  # (B, Kv, H, W)
+            ai = (fv["s"] @ flat).reshape(-1, kv, h, w)
+            br, bi = ty @ ar @ tx_t, ty @ ai @ tx_t  # (B, Kv, Ly, Lx)
+            pr, pi = br * sr - bi * si, br * si + bi * sr
+            qr = (ty_t @ pr @ tx).reshape(-1, kv, h * w)  # (B, Kv, H W)
+            qi = (ty_t @ pi @ tx).reshape(-1, kv, h * w)
+            return (fv["gc"] @ qr + fv["gs"] @ qi).reshape(-1, n_out, h, w)
+        flat = (ty @ x @ tx_t).reshape(-1, n_in, ly * lx)  # (B, n_in, Ly Lx), real
+        vr, vi = fv["c"] @ flat, fv["s"] @ flat  # (B, Kv, Ly Lx)
+        sr, si = sr.reshape(kv, ly * lx), si.reshape(kv, ly * lx)
         pr, pi = vr * sr - vi * si, vr * si + vi * sr
-        qr = fv["gc"] @ pr - fv["gs"] @ pi  # (B, M, Ly Kx)
-        qi = fv["gc"] @ pi + fv["gs"] @ pr
-        qr, qi = qr.reshape(-1, m, ly, kx), qi.reshape(-1, m, ly, kx)
-        rr = fy["gc"] @ qr - fy["gs"] @ qi  # (B, M, H, Kx)
-        ri = fy["gc"] @ qi + fy["gs"] @ qr
-        return rr @ fx["gc"].T + ri @ fx["gs"].T  # (B, M, H, W)
+        q = (fv["gc"] @ pr + fv["gs"] @ pi).reshape(-1, n_out, ly, lx)  # (B, n_out, Ly, Lx)
+        return ty_t @ q @ tx  # (B, n_out, H, W)
 
-    def _matmul_apply_v(self, x: torch.Tensor, kind: str) -> torch.Tensor:
-        """:meth:`_matmul_apply` with v as the half-spectrum axis: the real DFT along v
-        first, complex DFTs along y and x, and the real inverse along v last."""
-        dt, dev = x.dtype, x.device
-        fv, fy, fx = (self._dense_get(f"dft{'r' if a == 0 else 'c'}_{a}", dt, dev)
-                      for a in range(3))
-        sr, si = self._dense_get(f"specv_{kind}", dt, dev)  # (Kv, Ly, Lx)
-        (h, w), m, kv = self.hw, self.m, fv["c"].shape[0]
-        flat = x.reshape(-1, m, h * w)
-        ar = (fv["c"] @ flat).reshape(-1, kv, h, w)  # (B, Kv, H, W)
-        ai = (fv["s"] @ flat).reshape(-1, kv, h, w)
-        br = fy["c"] @ ar - fy["s"] @ ai  # (B, Kv, Ly, W)
-        bi = fy["c"] @ ai + fy["s"] @ ar
-        cr = br @ fx["c"].T - bi @ fx["s"].T  # (B, Kv, Ly, Lx)
-        ci = br @ fx["s"].T + bi @ fx["c"].T
-        pr, pi = cr * sr - ci * si, cr * si + ci * sr
-        qr = pr @ fx["gc"].T - pi @ fx["gs"].T  # (B, Kv, Ly, W)
-        qi = pr @ fx["gs"].T + pi @ fx["gc"].T
-        rr = (fy["gc"] @ qr - fy["gs"] @ qi).reshape(-1, kv, h * w)  # (B, Kv, H W)
-        ri = (fy["gc"] @ qi + fy["gs"] @ qr).reshape(-1, kv, h * w)
-        return (fv["gc"] @ rr + fv["gs"] @ ri).reshape(-1, m, h, w)  # (B, M, H, W)
+    def _convolve(self, x: torch.Tensor, kind: str, pre: str | None = None,
+               post: str | None = None) -> torch.Tensor:
+        """The resampling ``pre`` along v (a buffer's name, or None), the spectrum ``kind``
+        on the padded grid, then the resampling ``post``: with impl ``'matmul'`` the
+        resamplings are fused into the DFTs along v (:meth:`_matmul_apply`)."""
+        if self.impl == "matmul":
+            return self._matmul_apply(x, kind, pre=pre, post=post)
+        if pre is not None:
+            x = self._mat(pre, x)
+        x = self._fft_apply(x, kind)
+        return x if post is None else self._mat(post, x)
 
     def _fft_apply(self, x: torch.Tensor, kind: str) -> torch.Tensor:
         """``(B, M, H, W)`` -> same, multiplied by a spectrum on the padded grid."""
@@ -385,15 +441,11 @@ class LCT(LinearOperator, nn.Module):
 
     def A(self, volume: torch.Tensor) -> torch.Tensor:
         """Light-cone model: ``(B, Z, H, W)`` on :attr:`z` -> ``(B, n, H, W)`` window."""
-        g = self._mat("unresample_t", volume)
-        g = self._fft_apply(g, "kernel")
-        return self._mat("resample_t", g)
+        return self._convolve(volume, "kernel", "unresample_t", "resample_t")
 
     def A_adjoint(self, tau_window: torch.Tensor) -> torch.Tensor:
         """Exact adjoint of :meth:`A`: ``(B, n, H, W)`` window -> ``(B, Z, H, W)``."""
-        g = self._mat("resample", tau_window)
-        g = self._fft_apply(g, "adjoint")
-        return self._mat("unresample", g)
+        return self._convolve(tau_window, "adjoint", "resample", "unresample")
 
     def resampled(self, tau: torch.Tensor) -> torch.Tensor:
         """The transient ``(B, T, H, W)`` checked, cropped to the window and resampled onto
@@ -405,10 +457,11 @@ class LCT(LinearOperator, nn.Module):
         """The reconstruction on the squared-distance grid :attr:`v_centres`, ``(B, T, H,
         W) -> (B, M, H, W)``, before it is resampled onto the depth planes :attr:`z`
         (``forward`` is that resampling of it): its own samples, equally spaced in ``d^2``."""
-        return self._fft_apply(self.resampled(tau), "filter")
+        return self._convolve(self._window(self.scan.check(tau)), "filter", "resample")
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
-        return self._mat("unresample", self.forward_v(tau))
+        return self._convolve(self._window(self.scan.check(tau)), "filter", "resample",
+                           "unresample")
 
 
 def lct(tau: torch.Tensor, scan: Scan, z_range=None, **kwargs) -> torch.Tensor:

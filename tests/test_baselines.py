@@ -213,15 +213,52 @@ def test_dft_matrices_are_the_fft_and_its_cropped_inverse(n, length, real):
     assert torch.allclose(got, back, atol=1e-12) and torch.allclose(got, x, atol=1e-12)
 
 
+@pytest.mark.parametrize("n,length", [(5, 9), (5, 10), (8, 16), (1, 1)])
+def test_even_matrices_stand_for_a_dft_under_an_even_spectrum(n, length):
+    """With a complex spectrum even in its frequency (K[k] = K[L - k]), the cropped circular
+    convolution is T^T diag(K w) T, T real; an uneven spectrum is not (the test can fail)."""
+    from baselines.lct import even_matrices, even_weights
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3, n, generator=g, dtype=torch.float64)
+    half = torch.randn(length // 2 + 1, 2, generator=g, dtype=torch.float64)
+    half = torch.complex(half[:, 0], half[:, 1])
+    k = torch.arange(length)
+    spec = half[torch.minimum(k, length - k)]  # even
+    t, rows = even_matrices(n, length)
+    assert t.shape == (length, n) and rows.shape == (length,)
+    want = torch.fft.ifft(spec * torch.fft.fft(x, n=length))[:, :n]
+    d = spec[rows] * even_weights(length, rows)
+    got = (x.to(torch.complex128) @ t.T.to(torch.complex128)) * d @ t.to(torch.complex128)
+    assert torch.allclose(got, want, atol=1e-12)
+    if length > 2:
+        odd = spec.clone()
+        odd[1] += 1.0  # K[1] != K[L - 1]
+        want = torch.fft.ifft(odd * torch.fft.fft(x, n=length))[:, :n]
+        got = (x.to(torch.complex128) @ t.T.to(torch.complex128)) * (
+            odd[rows] * even_weights(length, rows)) @ t.to(torch.complex128)
+        assert not torch.allclose(got, want, atol=1e-6)
+
+
+def _in_order(lct, v_first: bool, fn, u):
+    """``fn(u)`` with ``lct``'s matrix products in the order ``v_first``."""
+    lct.v_first = lambda pre=None, post=None: v_first  # an instance attribute, removed after
+    try:
+        return fn(u)
+    finally:
+        del lct.v_first
+
+
 @pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
 @pytest.mark.parametrize("grid", [(7, 70, 0.025, None), (6, 60, 0.03, 0.805)],
                          ids=["odd lateral padding", "odd v padding"])
 def test_lct_matmul_form_equals_the_fft_form(dtype, tol, grid):
     """impl='matmul' (dense matrices only, what ONNX export uses) is the same operator:
-    forward, A, A_adjoint and the bare spectrum products (what the iterative solvers call)
-    agree with the FFT form to rounding, with odd and with even padded lengths along v and
-    across the wall, with either x or v as the half-spectrum axis, and A / A_adjoint stay
-    exact adjoints; gradients flow."""
+    forward, forward_v, A, A_adjoint (their resamplings fused into the DFTs) and the bare
+    spectrum products (what the iterative solvers call) agree with the FFT form to
+    rounding, with odd and with even padded lengths along v and across the wall, in either
+    order (the DFT along v first, or the wall's transforms), and A / A_adjoint stay exact
+    adjoints (a dot-product test); gradients flow."""
     n, n_bins, dt, oversample = grid
     scan = make_scan("confocal", n=n, n_bins=n_bins, dt=dt)
     a = LCT(scan, (0.2, 0.8), oversample=oversample)
@@ -232,13 +269,18 @@ def test_lct_matmul_form_equals_the_fft_form(dtype, tol, grid):
     x = torch.rand(2, a.z.numel(), n, n, generator=g, dtype=dtype)
     y = torch.rand(2, a.k1 - a.k0, n, n, generator=g, dtype=dtype)
     v = torch.rand(2, a.m, n, n, generator=g, dtype=dtype)
-    cases = [(a, b, tau), (a.A, b.A, x), (a.A_adjoint, b.A_adjoint, y)]
-    cases += [(lambda u, k=k: a._fft_apply(u, k), lambda u, k=k, h=h: b._matmul_apply(u, k, h),
-               v) for k in ("kernel", "adjoint", "filter") for h in (0, 2)]
+    cases = [(a, b, tau), (a.forward_v, b.forward_v, tau), (a.A, b.A, x),
+             (a.A_adjoint, b.A_adjoint, y)]
+    cases += [(fa, lambda u, fb=fb, o=o: _in_order(b, o, fb, u), u)
+              for fa, fb, u in cases for o in (True, False)]
+    cases += [(lambda u, k=k: a._fft_apply(u, k), lambda u, k=k, o=o: b._matmul_apply(u, k, o),
+               v) for k in ("kernel", "adjoint", "filter") for o in (True, False)]
     for fa, fb, u in cases:
         ra, rb = fa(u), fb(u)
         assert rb.dtype == dtype and rb.shape == ra.shape
         assert float((ra - rb).abs().max() / ra.abs().max()) < tol
+    lhs, rhs = (b.A(x) * y).sum(), (x * b.A_adjoint(y)).sum()
+    assert float((lhs - rhs).abs() / lhs.abs()) < tol
     assert b.set_impl("fft") is b and b.impl == "fft"
     with pytest.raises(ValueError, match="impl: expected one of"):
         b.set_impl("dft")
