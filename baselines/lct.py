@@ -370,9 +370,8 @@ class LCT(LinearOperator, nn.Module):
         the kernel is even in both wall offsets), the spectrum on their rows, and the
         inverses cropped to the unpadded grid; ``v_first`` (default :meth:`v_first`) picks
         the order. ``pre`` / ``post``: the names of resampling matrices along v applied
-        before / after (:meth:`_convolve`), fused into the DFT matrices (one product less each,
-        on the shorter of the two grids). Batch reshapes use -1: no shape ops in an
-        export."""
+        before / after (:meth:`_convolve`), fused into the DFT matrices along v (a matrix
+        product less for each). Batch reshapes use -1: no shape ops in an export."""
         dt, dev = x.dtype, x.device
         fv = self._dense_get(f"dftv:{pre or ''}:{post or ''}", dt, dev)
         ty, ty_t = self._dense_get("even_y", dt, dev)  # (Ly, H), (H, Ly)
@@ -398,7 +397,7 @@ class LCT(LinearOperator, nn.Module):
         return ty_t @ q @ tx  # (B, n_out, H, W)
 
     def _convolve(self, x: torch.Tensor, kind: str, pre: str | None = None,
-               post: str | None = None) -> torch.Tensor:
+                  post: str | None = None) -> torch.Tensor:
         """The resampling ``pre`` along v (a buffer's name, or None), the spectrum ``kind``
         on the padded grid, then the resampling ``post``: with impl ``'matmul'`` the
         resamplings are fused into the DFTs along v (:meth:`_matmul_apply`)."""
