@@ -253,6 +253,10 @@ class LCT(LinearOperator, nn.Module):
         unresample = interp_matrix(v_c, z ** 2) * (2 * z)[:, None]  # (Z, M)
         self.register_buffer("unresample", _sparse(unresample), persistent=False)
         self.register_buffer("unresample_t", _sparse(unresample.T), persistent=False)
+        # the resamplings' shapes as Python ints, read in an export's trace without shape ops
+        # on the sparse buffers (:meth:`_v_lengths`)
+        self._v_shapes = {name: tuple(getattr(self, name).shape) for name in
+                          ("resample", "resample_t", "unresample", "unresample_t")}
         # light-cone kernel on the padded grid
         h, w = scan.grid_shape
         self.m, self.hw = m, (h, w)
@@ -344,10 +348,9 @@ class LCT(LinearOperator, nn.Module):
 
     def _v_lengths(self, pre: str | None, post: str | None) -> tuple[int, int]:
         """The v-axis lengths in and out of :meth:`_matmul_apply` with these resamplings."""
-        n, m, nz = self.k1 - self.k0, self.m, int(self.z.numel())  # Python ints: no shape
-        shapes = {"resample": (m, n), "resample_t": (n, m), "unresample": (nz, m),  # ops
-                  "unresample_t": (m, nz)}  # on the sparse buffers in an export's trace
-        return (m if pre is None else shapes[pre][1]), (m if post is None else shapes[post][0])
+        n_in = self.m if pre is None else self._v_shapes[pre][1]
+        n_out = self.m if post is None else self._v_shapes[post][0]
+        return n_in, n_out
 
     def v_first(self, pre: str | None = None, post: str | None = None) -> bool:
         """The order :meth:`_matmul_apply` takes by default, whichever makes fewer
@@ -460,7 +463,7 @@ class LCT(LinearOperator, nn.Module):
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         return self._convolve(self._window(self.scan.check(tau)), "filter", "resample",
-                           "unresample")
+                              "unresample")
 
 
 def lct(tau: torch.Tensor, scan: Scan, z_range=None, **kwargs) -> torch.Tensor:
