@@ -263,6 +263,7 @@ def export_onnx(checkpoint, out, *, opset: int = OPSET, verify: bool = True,
                              ("nlosnet.package_version", __version__)):
                 proto.metadata_props.add(key=key, value=val)
             _dedupe_constants(proto)
+            _pad_conv_channels(proto)
             proto.producer_name, proto.producer_version = "nlosnet", __version__
             proto.doc_string = (f"nlosnet {model.family} model: transient (batch, "
                                 f"{g.n_bins}, {g.n_points}, {g.n_points}) counts -> depth, "
@@ -313,6 +314,58 @@ def _dedupe_constants(proto) -> int:
     del graph.node[:]
     graph.node.extend(keep)
     return len(rename)
+
+
+CHANNEL_MULTIPLE = 8  # onnxruntime's blocked (NCHWc) convolutions on x86 take C % 8 == 0
+
+
+def _pad_conv_channels(proto, multiple: int = CHANNEL_MULTIPLE) -> int:
+    """Pad the input channels of each ungrouped ``Conv`` to a multiple of ``multiple`` with
+    zeros: one ``Pad`` of the input (shared by the convolutions that read it) and zero
+    columns in the weights, the same function to rounding. onnxruntime runs a convolution
+    whose channels are not a multiple of its block width on a slower unblocked kernel (the
+    physics models' first U-Net layer, 78 channels: 1.7 ms a call where 80 take 0.7;
+    docs/model_history.md, "The 64 x 64 model's refining LCT on 2 x 2 means"). Returns the
+    number of inputs padded."""
+    import numpy as np
+    from onnx import TensorProto, helper, numpy_helper
+
+    graph = proto.graph
+    inits = {t.name: t for t in graph.initializer}
+    readers: dict[str, list] = {}
+    for node in graph.node:
+        grouped = any(a.name == "group" and a.i != 1 for a in node.attribute)
+        if node.op_type != "Conv" or grouped or node.input[1] not in inits:
+            continue
+        if inits[node.input[1]].dims[1] % multiple:
+            readers.setdefault(node.input[0], []).append(node)
+    pads, padded = {}, set()
+    for name, convs in readers.items():
+        w0 = numpy_helper.to_array(inits[convs[0].input[1]])
+        extra = -w0.shape[1] % multiple
+        widths = helper.make_tensor(f"{name}/channel_pads", TensorProto.INT64, [2 * w0.ndim],
+                                    [0] * w0.ndim + [0, extra] + [0] * (w0.ndim - 2))
+        graph.initializer.append(widths)
+        pads[convs[0].output[0]] = helper.make_node(
+            "Pad", [name, widths.name], [f"{name}/channel_padded"], name=f"{name}/ChannelPad")
+        for conv in convs:
+            conv.input[0] = f"{name}/channel_padded"
+            if conv.input[1] in padded:  # a weight shared by two readers
+                continue
+            padded.add(conv.input[1])
+            w = numpy_helper.to_array(inits[conv.input[1]])
+            zeros = np.zeros((w.shape[0], extra, *w.shape[2:]), w.dtype)
+            inits[conv.input[1]].CopyFrom(numpy_helper.from_array(
+                np.concatenate([w, zeros], 1), conv.input[1]))
+    if pads:
+        nodes = []
+        for node in graph.node:  # each Pad just before the first convolution that reads it
+            if node.output[0] in pads:
+                nodes.append(pads[node.output[0]])
+            nodes.append(node)
+        del graph.node[:]
+        graph.node.extend(nodes)
+    return len(pads)
 
 
 def _training_record(ck_path: Path) -> dict:

@@ -168,22 +168,61 @@ def test_a_local_soft_argmax_exports_with_parity(tmp_path):
         assert not np.allclose(model(x).numpy()[:, 0], ref[:, 0], atol=1e-5)  # it matters
 
 
-def test_the_depth_refinement_and_the_albedo_gate_export_with_parity(tmp_path):
-    """``refine`` (a second LCT, the peak search: rounding, gathers, an argmax) and
+@pytest.mark.parametrize("lateral", [1, 2])
+def test_the_depth_refinement_and_the_albedo_gate_export_with_parity(tmp_path, lateral):
+    """``refine`` (a second LCT, the peak search: rounding, gathers, an argmax; with
+    ``refine_lateral = 2`` on 2 x 2 means, interpolated back bilinearly) and
     ``albedo_in_mask`` (the mask's probability, written with ``nlosnet.models.unet.sigmoid``:
     with ``torch.sigmoid``, onnxruntime's own kernel, the shipped default gated this way
     was 1.2e-4 of the albedo's range off, past the limit) are in the graph, to float32
     rounding."""
-    opts = {**TINY["physics"], "refine": 0.06, "albedo_in_mask": True}
+    opts = {**TINY["physics"], "refine": 0.06, "albedo_in_mask": True,
+            "refine_lateral": lateral}
     model = _checkpoint(tmp_path / "r.pt", "physics", options=opts)
     x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(3)]))
     _export_with_parity(tmp_path / "r.pt", model, x)
+    proto = onnx.load(str(tmp_path / "r.onnx"))
+    inits = {t.name: t for t in proto.graph.initializer}
+    convs = [n for n in proto.graph.node if n.op_type == "Conv" and n.input[1] in inits]
+    assert convs and all(inits[n.input[1]].dims[1] % 8 == 0 for n in convs)  # whole blocks
     with torch.no_grad():
         plain = build_model("physics", GEOM, **TINY["physics"]).eval()
         plain.load_state_dict(model.state_dict())
         ref, got = plain(x).numpy(), model(x).numpy()
     assert not np.allclose(got[:, 0], ref[:, 0], atol=1e-5)  # the refinement moved depth
     assert not np.allclose(got[:, 1], ref[:, 1], atol=1e-5)  # the gate dimmed albedo
+
+
+def test_convolutions_get_whole_channel_blocks_and_the_same_function(tmp_path):
+    """:func:`nlosnet.export._pad_conv_channels`: a convolution whose input channels are not
+    a multiple of 8 reads its input padded with zero channels (one Pad for two readers),
+    and onnxruntime's outputs are the graph's before the pass, to float32 rounding."""
+    from nlosnet.export import _pad_conv_channels
+
+    class Two(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.a, self.b = torch.nn.Conv2d(5, 4, 3, padding=1), torch.nn.Conv2d(5, 3, 1)
+            self.c = torch.nn.Conv2d(7, 2, 1)  # reads a 7-channel concatenation
+
+        def forward(self, x):
+            y = torch.cat([self.a(x), self.b(x)], 1)
+            return self.c(y)
+
+    x = torch.randn(2, 5, 6, 6)
+    path = tmp_path / "two.onnx"
+    torch.onnx.export(Two(), (x,), str(path), input_names=["x"], dynamo=False)
+    proto = onnx.load(str(path))
+    before = ort.InferenceSession(proto.SerializeToString()).run(None, {"x": x.numpy()})[0]
+    assert _pad_conv_channels(proto) == 2
+    onnx.checker.check_model(proto, full_check=True)
+    inits = {t.name: t for t in proto.graph.initializer}
+    convs = [n for n in proto.graph.node if n.op_type == "Conv"]
+    assert all(inits[n.input[1]].dims[1] % 8 == 0 for n in convs)
+    assert [n.op_type for n in proto.graph.node].count("Pad") == 2
+    after = ort.InferenceSession(proto.SerializeToString()).run(None, {"x": x.numpy()})[0]
+    np.testing.assert_allclose(after, before, rtol=1e-5, atol=1e-6)
+    assert _pad_conv_channels(proto) == 0  # nothing left to pad
 
 
 @pytest.mark.parametrize("residual", [False, pytest.param(True, marks=pytest.mark.slow)])

@@ -98,15 +98,18 @@ def _plane_capture(z: float, geometry: CaptureGeometry):
     return torch.as_tensor(cap.transient)[None].float(), scene_ground_truth(rects, geometry)
 
 
-@pytest.mark.parametrize("z", [0.45, 0.82])
-def test_a_model_depth_off_by_centimetres_comes_back_to_a_rendered_plane(z):
+@pytest.mark.parametrize("z,n,lateral", [(0.45, 16, 1), (0.82, 16, 1), (0.45, 32, 2),
+                                         (0.82, 32, 2)])
+def test_a_model_depth_off_by_centimetres_comes_back_to_a_rendered_plane(z, n, lateral):
     """The physics: a plane parallel to the wall rendered by the three-bounce model; a depth
     map 1.5 cm too deep (or too near) on it moves to within 2 mm of the plane at every
     pixel the gate keeps, and the gate keeps most of them; where the start is already
-    wrong by more than the window, nothing moves."""
-    g = CaptureGeometry(n_points=16)
+    wrong by more than the window, nothing moves. The same with the LCT on means of 2 x 2
+    points (``lateral``, the option ``refine_lateral``) of a 32 x 32 scan (on 16 x 16, an
+    8 x 8 LCT of 12.5 cm blocks puts the 0.45 m plane 6 mm short)."""
+    g = CaptureGeometry(n_points=n)
     tau, (depth, mask, _) = _plane_capture(z, g)
-    ref = PeakRefine(g)
+    ref = PeakRefine(g, lateral=lateral)
     for off in (0.015, -0.015):
         start = torch.where(torch.as_tensor(mask), torch.as_tensor(depth) + off, 0.5)[None, None]
         with torch.no_grad():
@@ -144,6 +147,16 @@ def test_refine_is_an_eval_only_option_of_the_physics_model():
             build_model("physics", g, refine=bad, **opts)
     with pytest.raises(ValueError, match="lateral"):
         PeakRefine(g, lateral=3)
+    for bad in (3, 0, 2.0, True):
+        with pytest.raises(ValueError, match="refine_lateral"):
+            build_model("physics", g, refine=0.04, refine_lateral=bad, **opts)
+    blocks = build_model("physics", g, refine=0.04, refine_lateral=2, **opts).eval()
+    blocks.load_state_dict(plain.state_dict())
+    assert blocks.refiner.lateral == 2 and blocks.refiner.lct.hw == (8, 8)
+    with torch.no_grad():
+        c = blocks(tau)
+        torch.testing.assert_close(c[:, 1:], a[:, 1:], rtol=0, atol=0)
+        assert not torch.equal(c[:, 0], b[:, 0])  # its own profile
     with pytest.raises(ValueError, match="window"):
         PeakRefine(g, window=0)
     with pytest.raises(ValueError, match="near"):

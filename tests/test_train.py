@@ -1058,6 +1058,11 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
         torch.testing.assert_close(off(tau)[:, 1], ref(tau)[:, 1])
     with pytest.raises(ValueError, match="refine"):
         shipping.reship("tiny", refine=-1.0)
+    n = ref.geometry.n_points
+    blocks = load_checkpoint(shipping.reship("tiny", refine_lateral=2))  # the 2 x 2 means
+    assert blocks.refiner.lateral == 2 and blocks.refiner.lct.hw == (n // 2, n // 2)
+    with pytest.raises(ValueError, match="refine_lateral"):
+        shipping.reship("tiny", refine_lateral=n + 1)
     with pytest.raises(FileNotFoundError, match="no shipped model"):
         shipping.reship("nothing_here", refine=0.04)
 

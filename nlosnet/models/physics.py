@@ -61,13 +61,15 @@ def _binned_lct(g: CaptureGeometry, binning: int, planes: int, **kwargs):
     return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
 
 
-def _refiner(g: CaptureGeometry, refine):
-    """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`),
-    or None for 0; a ValueError naming the option otherwise."""
-    from nlosnet.models.refine import PeakRefine, check_refine
+def _refiner(g: CaptureGeometry, refine, lateral=1):
+    """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`,
+    its LCT on means of ``lateral`` x ``lateral`` scan points), or None for 0; a ValueError
+    naming the option otherwise."""
+    from nlosnet.models.refine import PeakRefine, check_lateral, check_refine
 
     window = check_refine(refine)
-    return PeakRefine(g, window=window) if window else None
+    lateral = check_lateral(lateral, g.n_points)
+    return PeakRefine(g, window=window, lateral=lateral) if window else None
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
@@ -128,7 +130,9 @@ class LCTNet(nn.Module):
     a model"). ``refine = w > 0``: in eval mode each pixel's depth moves to the peak of a
     finer LCT of the full-resolution transient within ``w`` m of the model's depth, where
     the refined depth map is flat (:class:`~nlosnet.models.refine.PeakRefine`; docs/concepts.md,
-    "Depth refined at the LCT's peak"). Inference settings, like ``views``: training never
+    "Depth refined at the LCT's peak"); ``refine_lateral = r``: that LCT runs on the means of
+    ``r`` x ``r`` scan points, each block's profile standing for its points (a quarter of the
+    cost at ``r = 2``). Inference settings, like ``views``: training never
     sees them (:meth:`forward_prepared` does not refine: it has no full-resolution
     transient).
     """
@@ -139,10 +143,11 @@ class LCTNet(nn.Module):
                  base: int = 16, levels: int = 3, snr: float = 10.0, time_binning: int = 4,
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
                  counts_binning: int = 1, residual: bool = False, views: int = 1,
-                 depth_window: int = 0, albedo_in_mask: bool = False, refine: float = 0.0):
+                 depth_window: int = 0, albedo_in_mask: bool = False, refine: float = 0.0,
+                 refine_lateral: int = 1):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
-        self.refiner = _refiner(geometry, refine)
+        self.refiner = _refiner(geometry, refine, refine_lateral)
         self.albedo_in_mask = bool(albedo_in_mask)
         self.views = check_views(views)
         self.binning = int(time_binning)

@@ -32,6 +32,16 @@ def check_refine(refine) -> float:
     return float(refine)
 
 
+def check_lateral(lateral, n_points: int) -> int:
+    """``refine_lateral`` (the scan points per side of :class:`PeakRefine`'s blocks) as an
+    int dividing ``n_points``, or a ValueError naming the option."""
+    if isinstance(lateral, bool) or not isinstance(lateral, int) or lateral < 1 \
+            or n_points % lateral:
+        raise ValueError(f"refine_lateral: expected an integer >= 1 that divides the scan's "
+                         f"{n_points} points, got {lateral!r}")
+    return lateral
+
+
 def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
                      window: float) -> torch.Tensor:
     """Each pixel's depth moved to the peak of ``volume`` within ``window`` of it.
@@ -107,7 +117,9 @@ class PeakRefine(nn.Module):
     bins and ``lateral`` x ``lateral`` scan points are averaged, and the Wiener LCT
     (:class:`baselines.lct.LCT`, ``oversample`` cells per bin along its squared-distance
     axis) gives the magnitude of the volume on its own grid (:meth:`~baselines.lct.LCT.
-    forward_v`), each block's profile standing for its points. Each pixel's depth moves to
+    forward_v`), the blocks' profiles interpolated bilinearly onto their points (nearest, each
+    block's profile for its four points, cost 1.1-1.4 % of the 64 x 64 model's pooled
+    validation RMSE where bilinear costs 0.2 %). Each pixel's depth moves to
     that profile's peak within ``window`` (m) of the model's depth, and the move is kept
     where the refined depth map is flat (:func:`depth_slope` at most ``max_slope``) or where
     it is short (at most ``near`` m): the LCT places a surface parallel to the wall at the
@@ -158,14 +170,14 @@ class PeakRefine(nn.Module):
 
     def profile(self, tau: torch.Tensor) -> torch.Tensor:
         """``(B, T, H, W) -> (B, M, H, W)``: the magnitude of the LCT volume on its grid
-        :attr:`baselines.lct.LCT.v_centres` (each block of ``lateral`` x ``lateral`` points
-        given its block's profile)."""
+        :attr:`baselines.lct.LCT.v_centres` (with ``lateral`` > 1, the blocks' profiles
+        interpolated bilinearly between the blocks' centres onto their points)."""
         x = bin_mean(scale_counts(subtract_background(tau, self.k_bg)), self.binning)
         if self.lateral == 1:
             return self.lct.forward_v(x).abs()
         r = self.lateral
         vol = self.lct.forward_v(F.avg_pool2d(x, r)).abs()
-        return F.interpolate(vol, scale_factor=float(r), mode="nearest")
+        return F.interpolate(vol, scale_factor=float(r), mode="bilinear", align_corners=False)
 
     def forward(self, depth: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         refined = local_peak_depth(depth, self.profile(tau), self.lct.v_centres, self.window)
