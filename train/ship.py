@@ -35,8 +35,7 @@ def _set_options(ck: dict, source, views=None, depth_window=None, albedo_in_mask
     physics_only = (albedo_in_mask, refine, refine_lateral)
     if any(v is not None for v in physics_only) and cfg["model"]["family"] != "physics":
         raise ValueError(f"albedo_in_mask, refine, refine_lateral: physics-family options; "
-                         f"{source} is a "
-                         f"{cfg['model']['family']} model")
+                         f"{source} is a {cfg['model']['family']} model")
     if albedo_in_mask is not None:
         opts["albedo_in_mask"] = bool(albedo_in_mask)
     if refine is not None:

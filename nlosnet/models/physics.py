@@ -131,8 +131,8 @@ class LCTNet(nn.Module):
     finer LCT of the full-resolution transient within ``w`` m of the model's depth, where
     the refined depth map is flat (:class:`~nlosnet.models.refine.PeakRefine`; docs/concepts.md,
     "Depth refined at the LCT's peak"); ``refine_lateral = r``: that LCT runs on the means of
-    ``r`` x ``r`` scan points, each block's profile standing for its points (a quarter of the
-    cost at ``r = 2``). Inference settings, like ``views``: training never
+    ``r`` x ``r`` scan points, the blocks' profiles interpolated bilinearly onto the points (a
+    quarter of the cost at ``r = 2``). Inference settings, like ``views``: training never
     sees them (:meth:`forward_prepared` does not refine: it has no full-resolution
     transient).
     """

@@ -117,9 +117,9 @@ class PeakRefine(nn.Module):
     bins and ``lateral`` x ``lateral`` scan points are averaged, and the Wiener LCT
     (:class:`baselines.lct.LCT`, ``oversample`` cells per bin along its squared-distance
     axis) gives the magnitude of the volume on its own grid (:meth:`~baselines.lct.LCT.
-    forward_v`), the blocks' profiles interpolated bilinearly onto their points (nearest, each
-    block's profile for its four points, cost 1.1-1.4 % of the 64 x 64 model's pooled
-    validation RMSE where bilinear costs 0.2 %). Each pixel's depth moves to
+    forward_v`), the blocks' profiles interpolated bilinearly onto their points (each
+    block's profile taken as is for its points cost 1.1-1.4 % of the 64 x 64 model's pooled
+    validation RMSE at ``lateral = 2``, bilinear 0.1-0.4 %). Each pixel's depth moves to
     that profile's peak within ``window`` (m) of the model's depth, and the move is kept
     where the refined depth map is flat (:func:`depth_slope` at most ``max_slope``) or where
     it is short (at most ``near`` m): the LCT places a surface parallel to the wall at the
