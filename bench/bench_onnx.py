@@ -4,14 +4,17 @@ Run::
 
     .venv/bin/python bench/bench_onnx.py                       # the shipped default model
     .venv/bin/python bench/bench_onnx.py --model unet_confocal32 --model runs/x/best.pt
+    .venv/bin/python bench/bench_onnx.py --onnx-only --batch 1 --model old.onnx \
+        --model physics_confocal64                              # two files side by side
 
 Each ``--model`` is a shipped model's name (its ``nlosnet/zoo/NAME.onnx`` is used when it
-exists) or a checkpoint (exported to a temporary folder first). Input: the built-in demo scene
+exists), a checkpoint (exported to a temporary folder first) or an exported ``.onnx`` file
+(with its sidecar; onnxruntime only). Input: the built-in demo scene
 rendered by the forward model at the model's own geometry (32 x 32 or 64 x 64 points) at 1e4
 photons per scan point (Poisson counts), repeated to the batch. torch runs the model as
 trained (``torch.no_grad``, FFT light-cone layers); onnxruntime runs the exported graph
 (matrix-product light-cone layers) with ``--threads`` intra-op threads (torch gets the same
-number). Rounds alternate between the two so that both see the same load;
+number). Rounds go through every model and runtime in turn so that all see the same load;
 the table gives the median time per call, per capture, and captures per second.
 """
 
@@ -36,9 +39,13 @@ def _capture(photons: float, geometry, seed: int = 0) -> np.ndarray:
 
 
 def _resolve(spec: str, tmp: Path):
+    """``(checkpoint or None, .onnx)`` for a shipped name, a checkpoint (exported first) or
+    an exported ``.onnx`` file (run as it is, in onnxruntime only)."""
     from nlosnet import zoo
     from nlosnet.export import export_onnx
 
+    if spec.endswith(".onnx"):
+        return None, Path(spec)
     if spec in zoo.available():
         pt, onnx_path = zoo.ZOO / f"{spec}.pt", zoo.ZOO / f"{spec}.onnx"
         if onnx_path.exists():
@@ -60,7 +67,10 @@ def _time(fn, reps: int) -> list[float]:
 
 
 def bench(specs, batches=(1, 16), threads: int = 2, rounds: int = 5, reps: int = 20,
-          photons: float = 1e4) -> list[dict]:
+          photons: float = 1e4, onnx_only: bool = False) -> list[dict]:
+    """Time every model at every batch size; within a batch size the rounds go through
+    every (model, runtime) in turn, so that all see the same load (this machine's speed
+    drifts within minutes). ``onnx_only``: no torch runs."""
     import torch
 
     from nlosnet.infer import OnnxModel
@@ -69,34 +79,40 @@ def bench(specs, batches=(1, 16), threads: int = 2, rounds: int = 5, reps: int =
     torch.set_num_threads(threads)
     rows = []
     with tempfile.TemporaryDirectory() as td:
+        entries = []
         for spec in specs:
             pt, onnx_path = _resolve(spec, Path(td))
-            model = load_checkpoint(pt)
-            x1 = _capture(photons, model.geometry)  # the scene at the model's own geometry
             sess = OnnxModel(onnx_path, threads=threads)
-            for b in batches:
+            model = None if pt is None or onnx_only else load_checkpoint(pt)
+            x1 = _capture(photons, sess.geometry)  # the scene at the model's own geometry
+            entries.append((str(spec), model, sess, x1))
+        for b in batches:
+            n = max(3, reps // b)
+            runs = []  # (model, runtime, fn)
+            for spec, model, sess, x1 in entries:
                 xb = np.repeat(x1[None], b, 0)
-                xt = torch.from_numpy(xb)
-                n = max(3, reps // b)
+                if model is not None:
+                    xt = torch.from_numpy(xb)
 
-                def run_torch(xt=xt, model=model):
-                    with torch.no_grad():
-                        model(xt)
+                    def run_torch(xt=xt, model=model):
+                        with torch.no_grad():
+                            model(xt)
+                    runs.append((spec, "torch eager", run_torch))
 
                 def run_ort(xb=xb, sess=sess):
                     sess.run(xb)
-
-                run_torch()
-                run_ort()
-                t_torch, t_ort = [], []
-                for _ in range(rounds):
-                    t_torch += _time(run_torch, n)
-                    t_ort += _time(run_ort, n)
-                for name, ts in (("torch eager", t_torch), ("onnxruntime", t_ort)):
-                    med = statistics.median(ts)
-                    rows.append({"model": str(spec), "runtime": name, "batch": b,
-                                 "ms_per_call": 1e3 * med, "ms_per_capture": 1e3 * med / b,
-                                 "captures_per_s": b / med, "calls": len(ts)})
+                runs.append((spec, "onnxruntime", run_ort))
+            times = {(spec, name): [] for spec, name, _ in runs}
+            for _, _, fn in runs:
+                fn()  # warm-up
+            for _ in range(rounds):
+                for spec, name, fn in runs:
+                    times[spec, name] += _time(fn, n)
+            for (spec, name), ts in times.items():
+                med = statistics.median(ts)
+                rows.append({"model": spec, "runtime": name, "batch": b,
+                             "ms_per_call": 1e3 * med, "ms_per_capture": 1e3 * med / b,
+                             "captures_per_s": b / med, "calls": len(ts)})
     return rows
 
 
@@ -114,16 +130,18 @@ def main(argv=None) -> int:
     from nlosnet import zoo
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", action="append", help="shipped model name or checkpoint "
-                                                    "(repeatable; default: the shipped "
+    p.add_argument("--model", action="append", help="shipped model name, checkpoint or "
+                                                    "exported .onnx (onnxruntime only; "
+                                                    "repeatable; default: the shipped "
                                                     "default model)")
+    p.add_argument("--onnx-only", action="store_true", help="onnxruntime only, no torch")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--reps", type=int, default=20, help="calls per round at batch 1")
     p.add_argument("--batch", type=int, action="append", help="batch sizes (default 1, 16)")
     args = p.parse_args(argv)
     rows = bench(args.model or [zoo.DEFAULT], tuple(args.batch or (1, 16)), args.threads,
-                 args.rounds, args.reps)
+                 args.rounds, args.reps, onnx_only=args.onnx_only)
     print(table(rows))
     return 0
 
