@@ -88,8 +88,8 @@ def bench(specs, batches=(1, 16), threads: int = 2, rounds: int = 5, reps: int =
             entries.append((str(spec), model, sess, x1))
         for b in batches:
             n = max(3, reps // b)
-            runs = []  # (model, runtime, fn)
-            for spec, model, sess, x1 in entries:
+            runs = []  # (position, model, runtime, fn): a model named twice keeps two rows
+            for i, (spec, model, sess, x1) in enumerate(entries):
                 xb = np.repeat(x1[None], b, 0)
                 if model is not None:
                     xt = torch.from_numpy(xb)
@@ -97,18 +97,18 @@ def bench(specs, batches=(1, 16), threads: int = 2, rounds: int = 5, reps: int =
                     def run_torch(xt=xt, model=model):
                         with torch.no_grad():
                             model(xt)
-                    runs.append((spec, "torch eager", run_torch))
+                    runs.append((i, spec, "torch eager", run_torch))
 
                 def run_ort(xb=xb, sess=sess):
                     sess.run(xb)
-                runs.append((spec, "onnxruntime", run_ort))
-            times = {(spec, name): [] for spec, name, _ in runs}
-            for _, _, fn in runs:
+                runs.append((i, spec, "onnxruntime", run_ort))
+            times = {(i, spec, name): [] for i, spec, name, _ in runs}
+            for *_, fn in runs:
                 fn()  # warm-up
             for _ in range(rounds):
-                for spec, name, fn in runs:
-                    times[spec, name] += _time(fn, n)
-            for (spec, name), ts in times.items():
+                for i, spec, name, fn in runs:
+                    times[i, spec, name] += _time(fn, n)
+            for (_, spec, name), ts in times.items():
                 med = statistics.median(ts)
                 rows.append({"model": spec, "runtime": name, "batch": b,
                              "ms_per_call": 1e3 * med, "ms_per_capture": 1e3 * med / b,

@@ -341,10 +341,10 @@ def _pad_conv_channels(proto, multiple: int = CHANNEL_MULTIPLE) -> int:
             readers.setdefault(node.input[0], []).append(node)
     pads, padded = {}, set()
     for name, convs in readers.items():
-        w0 = numpy_helper.to_array(inits[convs[0].input[1]])
-        extra = -w0.shape[1] % multiple
-        widths = helper.make_tensor(f"{name}/channel_pads", TensorProto.INT64, [2 * w0.ndim],
-                                    [0] * w0.ndim + [0, extra] + [0] * (w0.ndim - 2))
+        dims = inits[convs[0].input[1]].dims  # (C_out, C_in, kernel...)
+        extra, nd = -dims[1] % multiple, len(dims)
+        widths = helper.make_tensor(f"{name}/channel_pads", TensorProto.INT64, [2 * nd],
+                                    [0] * nd + [0, extra] + [0] * (nd - 2))
         graph.initializer.append(widths)
         pads[convs[0].output[0]] = helper.make_node(
             "Pad", [name, widths.name], [f"{name}/channel_padded"], name=f"{name}/ChannelPad")

@@ -147,15 +147,13 @@ class PeakRefine(nn.Module):
         from baselines.lct import LCT
 
         g = geometry
-        self.window, self.binning, self.lateral = float(window), int(time_binning), int(lateral)
+        self.window, self.binning = float(window), int(time_binning)
+        self.lateral = check_lateral(lateral, g.n_points)
         if not self.window > 0:
             raise ValueError(f"refine: expected a window > 0 m, got {window}")
         if self.binning < 1 or g.n_bins % self.binning:
             raise ValueError(f"refine time_binning: {time_binning} does not divide "
                              f"n_bins = {g.n_bins}")
-        if self.lateral < 1 or g.n_points % self.lateral:
-            raise ValueError(f"refine lateral: {lateral} does not divide the scan's "
-                             f"{g.n_points} points")
         scan = Scan.confocal_wall(g.wall_size, g.n_points // self.lateral,
                                   g.n_bins // self.binning, g.delta_t * self.binning,
                                   g.t_start)
