@@ -57,6 +57,29 @@ def test_the_peak_is_found_between_cells_within_the_window_only(dtype, tol):
         local_peak_depth(start, prof, v[:-1], 0.04)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_a_depth_hedged_between_two_surfaces_falls_back_to_the_strongest(dtype):
+    """``fallback``: a depth between a near plate (0.50 m) and a dimmer plane behind it
+    (0.95 m), where neither answers within the window, moves to the strongest return; a
+    depth whose window holds a return of at least ``fallback`` of the strongest keeps to its
+    own surface (the dimmer one), one below it leaves; 0 leaves the window's answer."""
+    v = torch.linspace(0.09, 1.44, 200, dtype=torch.float64)
+    two = [[0.50, 0.95]] * 3
+    prof = _profile(v, two, [[0.01, 0.01]] * 3, [[1.0, 0.3]] * 3, dtype)
+    start = torch.tensor([0.72, 0.93, 0.52], dtype=dtype).view(1, 1, 1, -1)
+    got = local_peak_depth(start, prof, v, 0.04, fallback=0.1)[0, 0, 0]
+    assert abs(float(got[0]) - 0.50) < 5e-4  # hedged: the strongest return
+    assert abs(float(got[1]) - 0.95) < 5e-4  # 0.3 of the strongest >= 0.1: its own
+    assert abs(float(got[2]) - 0.50) < 5e-4
+    high = local_peak_depth(start, prof, v, 0.04, fallback=0.5)[0, 0, 0]
+    assert abs(float(high[1]) - 0.50) < 5e-4  # 0.3 < 0.5: it leaves for the strongest
+    plain = local_peak_depth(start, prof, v, 0.04)[0, 0, 0]
+    assert abs(float(plain[0]) - 0.72) <= 0.04 + 5e-3  # within its window, wherever
+    assert abs(float(plain[1]) - 0.95) < 5e-4
+    torch.testing.assert_close(local_peak_depth(start, prof, v, 0.04, fallback=0.0), plain[
+        None, None, None], rtol=0, atol=0)
+
+
 def test_slope_is_zero_on_flat_surfaces_and_their_edges_and_tan_on_tilted_ones():
     pitch = 1 / 32
     x = (torch.arange(16, dtype=torch.float64) + 0.5) * pitch
@@ -157,6 +180,14 @@ def test_refine_is_an_eval_only_option_of_the_physics_model():
         c = blocks(tau)
         torch.testing.assert_close(c[:, 1:], a[:, 1:], rtol=0, atol=0)
         assert not torch.equal(c[:, 0], b[:, 0])  # its own profile
+    for bad in (-0.1, 1.0, True, "0.1"):
+        with pytest.raises(ValueError, match="refine_fallback"):
+            build_model("physics", g, refine=0.04, refine_fallback=bad, **opts)
+    falls = build_model("physics", g, refine=0.04, refine_fallback=0.1, **opts).eval()
+    falls.load_state_dict(plain.state_dict())
+    assert falls.refiner.fallback == 0.1 and refined.refiner.fallback == 0.0
+    with torch.no_grad():
+        torch.testing.assert_close(falls(tau)[:, 1:], a[:, 1:], rtol=0, atol=0)
     with pytest.raises(ValueError, match="window"):
         PeakRefine(g, window=0)
     with pytest.raises(ValueError, match="near"):

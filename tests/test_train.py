@@ -1063,6 +1063,10 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
     assert blocks.refiner.lateral == 2 and blocks.refiner.lct.hw == (n // 2, n // 2)
     with pytest.raises(ValueError, match="refine_lateral"):
         shipping.reship("tiny", refine_lateral=n + 1)
+    falls = load_checkpoint(shipping.reship("tiny", refine_fallback=0.1))
+    assert falls.refiner.fallback == 0.1 and falls.refiner.lateral == 2  # the rest kept
+    with pytest.raises(ValueError, match="refine_fallback"):
+        shipping.reship("tiny", refine_fallback=1.0)
     with pytest.raises(FileNotFoundError, match="no shipped model"):
         shipping.reship("nothing_here", refine=0.04)
 

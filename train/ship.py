@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from nlosnet.models.refine import check_lateral, check_refine
+from nlosnet.models.refine import check_fallback, check_lateral, check_refine
 from nlosnet.models.unet import VIEWS, check_views, check_window
 from train.loop import _atomic_bytes, save_torch
 
@@ -27,15 +27,16 @@ ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 
 def _set_options(ck: dict, source, views=None, depth_window=None, albedo_in_mask=None,
-                 refine=None, refine_lateral=None) -> str:
+                 refine=None, refine_lateral=None, refine_fallback=None) -> str:
     """The checkpoint's config (JSON) with the inference settings given (not None) set in
     ``model.options``, each checked; ``source`` names the checkpoint in errors."""
     cfg = json.loads(ck["config"])
     opts = cfg["model"].setdefault("options", {})
-    physics_only = (albedo_in_mask, refine, refine_lateral)
+    physics_only = (albedo_in_mask, refine, refine_lateral, refine_fallback)
     if any(v is not None for v in physics_only) and cfg["model"]["family"] != "physics":
-        raise ValueError(f"albedo_in_mask, refine, refine_lateral: physics-family options; "
-                         f"{source} is a {cfg['model']['family']} model")
+        raise ValueError(f"albedo_in_mask, refine, refine_lateral, refine_fallback: "
+                         f"physics-family options; {source} is a "
+                         f"{cfg['model']['family']} model")
     if albedo_in_mask is not None:
         opts["albedo_in_mask"] = bool(albedo_in_mask)
     if refine is not None:
@@ -43,6 +44,8 @@ def _set_options(ck: dict, source, views=None, depth_window=None, albedo_in_mask
     if refine_lateral is not None:
         n_points = json.loads(ck["geometry"])["n_points"]
         opts["refine_lateral"] = check_lateral(refine_lateral, n_points)
+    if refine_fallback is not None:
+        opts["refine_fallback"] = check_fallback(refine_fallback)
     if views is not None:
         opts["views"] = check_views(views)
     if depth_window is not None:
@@ -53,21 +56,23 @@ def _set_options(ck: dict, source, views=None, depth_window=None, albedo_in_mask
 def ship(run, name: str, reproduce: str, test_table: str | None = None,
          onnx: bool = False, views: int | None = None,
          depth_window: int | None = None, albedo_in_mask: bool | None = None,
-         refine: float | None = None, refine_lateral: int | None = None) -> Path:
+         refine: float | None = None, refine_lateral: int | None = None,
+         refine_fallback: float | None = None) -> Path:
     """``views``: ship the model averaging its maps over that many symmetries of the scan
     (``model.options.views``, set in the shipped config; the weights are the run's);
     ``depth_window``: likewise the slabs of its local soft argmax (0: the mean over all;
     :class:`~nlosnet.models.unet.MapsHead`), chosen on validation; ``albedo_in_mask``: the
     albedo multiplied by the mask's probability at inference and ``refine``: the depth moved
     to the LCT's peak within that many metres, ``refine_lateral``: that LCT on means of so many
-    points per side (physics family,
+    points per side, ``refine_fallback``: the whole profile searched where the window holds
+    less than that share of a pixel's strongest return (physics family,
     :class:`~nlosnet.models.physics.LCTNet`). The card's ``config`` is the shipped one and
     ``trained.options`` the run's own."""
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
     slim["config"] = _set_options(ck, run, views, depth_window, albedo_in_mask, refine,
-                                  refine_lateral)
+                                  refine_lateral, refine_fallback)
     side = json.loads((run / "best.json").read_text())
     with open(run / "metrics.csv") as fh:
         curve = list(csv.DictReader(fh))
@@ -81,7 +86,8 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
 def reship(name: str, test_table: str | None = None, onnx: bool = False,
            views: int | None = None, depth_window: int | None = None,
            albedo_in_mask: bool | None = None, refine: float | None = None,
-           refine_lateral: int | None = None) -> Path:
+           refine_lateral: int | None = None,
+           refine_fallback: float | None = None) -> Path:
     """A shipped model shipped again with other inference settings (as :func:`ship`): its
     weights, training record, curve and recipe unchanged, its config's options and (when
     given) its test table replaced. For settings chosen after the run's folder is gone
@@ -92,7 +98,7 @@ def reship(name: str, test_table: str | None = None, onnx: bool = False,
     ck = torch.load(pt, weights_only=True, map_location="cpu")
     slim = dict(ck)
     slim["config"] = _set_options(ck, pt, views, depth_window, albedo_in_mask, refine,
-                                  refine_lateral)
+                                  refine_lateral, refine_fallback)
     card = json.loads(card_path.read_text())
     card["config"] = json.loads(slim["config"])
     if test_table is not None:
@@ -162,11 +168,15 @@ def main() -> int:
     ap.add_argument("--refine-lateral", type=int, metavar="R",
                     help="run that refinement's LCT on means of R x R scan points "
                          "(model.options.refine_lateral; 1: every point; physics family)")
+    ap.add_argument("--refine-fallback", type=float, metavar="A",
+                    help="search a pixel's whole LCT profile where the refinement's window "
+                         "holds less than A of its strongest return (model.options."
+                         "refine_fallback; 0: never; physics family)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
     opts = dict(views=args.views, depth_window=args.depth_window,
                 albedo_in_mask=args.albedo_in_mask, refine=args.refine,
-                refine_lateral=args.refine_lateral)
+                refine_lateral=args.refine_lateral, refine_fallback=args.refine_fallback)
     if args.zoo:
         if args.name or args.reproduce:
             ap.error("--name and --reproduce are a run's: --zoo keeps the shipped model's")

@@ -13,7 +13,8 @@ from nlosnet.geometry import CaptureGeometry
 # The options a model takes at inference only (set at shipping, or on loading; training never
 # sees them): a fine-tuning may change them (train.loop.init_weights), and
 # load_checkpoint(path, options=...) may override them.
-INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask", "refine", "refine_lateral")
+INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask", "refine", "refine_lateral",
+                     "refine_fallback")
 
 _LAZY = {"LCTNet": "physics", "UnrolledLCT": "physics", "TransientUNet": "unet",
          "UNet2D": "unet"}

@@ -61,15 +61,17 @@ def _binned_lct(g: CaptureGeometry, binning: int, planes: int, **kwargs):
     return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
 
 
-def _refiner(g: CaptureGeometry, refine, lateral=1):
+def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0):
     """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`,
-    its LCT on means of ``lateral`` x ``lateral`` scan points), or None for 0; a ValueError
-    naming the option otherwise."""
-    from nlosnet.models.refine import PeakRefine, check_lateral, check_refine
+    its LCT on means of ``lateral`` x ``lateral`` scan points, the whole profile searched
+    below ``fallback`` of its strongest return), or None for 0; a ValueError naming the
+    option otherwise (checked when the refinement is off as well)."""
+    from nlosnet.models.refine import PeakRefine, check_fallback, check_lateral, check_refine
 
     window = check_refine(refine)
     lateral = check_lateral(lateral, g.n_points)
-    return PeakRefine(g, window=window, lateral=lateral) if window else None
+    fallback = check_fallback(fallback)
+    return PeakRefine(g, window=window, lateral=lateral, fallback=fallback) if window else None
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
@@ -132,8 +134,10 @@ class LCTNet(nn.Module):
     the refined depth map is flat (:class:`~nlosnet.models.refine.PeakRefine`; docs/concepts.md,
     "Depth refined at the LCT's peak"); ``refine_lateral = r``: that LCT runs on the means of
     ``r`` x ``r`` scan points, the blocks' profiles interpolated bilinearly onto the points (a
-    quarter of the cost at ``r = 2``). Inference settings, like ``views``: training never
-    sees them (:meth:`forward_prepared` does not refine: it has no full-resolution
+    quarter of the cost at ``r = 2``); ``refine_fallback = a``: a pixel whose window holds
+    less than ``a`` of its profile's strongest return takes the peak of the whole profile
+    (:func:`~nlosnet.models.refine.local_peak_depth`). Inference settings, like ``views``:
+    training never sees them (:meth:`forward_prepared` does not refine: it has no full-resolution
     transient).
     """
 
@@ -144,10 +148,10 @@ class LCTNet(nn.Module):
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
                  counts_binning: int = 1, residual: bool = False, views: int = 1,
                  depth_window: int = 0, albedo_in_mask: bool = False, refine: float = 0.0,
-                 refine_lateral: int = 1):
+                 refine_lateral: int = 1, refine_fallback: float = 0.0):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
-        self.refiner = _refiner(geometry, refine, refine_lateral)
+        self.refiner = _refiner(geometry, refine, refine_lateral, refine_fallback)
         self.albedo_in_mask = bool(albedo_in_mask)
         self.views = check_views(views)
         self.binning = int(time_binning)

@@ -42,8 +42,19 @@ def check_lateral(lateral, n_points: int) -> int:
     return lateral
 
 
+def check_fallback(fallback) -> float:
+    """``refine_fallback`` (the share of a pixel's strongest return below which
+    :func:`local_peak_depth` leaves the model's window; 0 = never) as a float in ``[0, 1)``,
+    or a ValueError naming the option."""
+    if isinstance(fallback, bool) or not isinstance(fallback, (int, float)) \
+            or not 0 <= fallback < 1:
+        raise ValueError(f"refine_fallback: expected a share of the strongest return in "
+                         f"[0, 1) (0 = off), got {fallback!r}")
+    return float(fallback)
+
+
 def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
-                     window: float) -> torch.Tensor:
+                     window: float, fallback: float = 0.0) -> torch.Tensor:
     """Each pixel's depth moved to the peak of ``volume`` within ``window`` of it.
 
     Parameters
@@ -57,6 +68,11 @@ def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
         the light-cone transform's own grid (:attr:`baselines.lct.LCT.v_centres`).
     window : float
         Depth (m) either side of ``depth`` in which the peak is looked for.
+    fallback : float
+        In ``[0, 1)``. Where the largest value within the window is below ``fallback``
+        times the pixel's largest value anywhere on ``v`` (no surface answers near the
+        model's depth: a depth hedged between two surfaces, as in front of an occluded
+        plane), the peak is looked for over the whole profile instead. 0: never.
 
     Returns
     -------
@@ -82,6 +98,10 @@ def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
     inside = (v[cand].clamp_min(0).sqrt() - depth).abs() <= window
     vals = torch.where(inside, volume.gather(1, cand), -1.0)
     best = cand.gather(1, vals.argmax(1, keepdim=True))
+    if fallback > 0:  # no return near the model's depth: the profile's strongest cell
+        arg = volume.argmax(1, keepdim=True)  # one pass; its value gathered
+        weak = vals.amax(1, keepdim=True) < fallback * volume.gather(1, arg)
+        best = torch.where(weak, arg, best)
     below = volume.gather(1, (best - 1).clamp_min(0))
     peak = volume.gather(1, best)
     above = volume.gather(1, (best + 1).clamp_max(k - 1))
@@ -126,7 +146,10 @@ class PeakRefine(nn.Module):
     bin floor, while on a tilted or curved surface, seen through the wall's limited aperture,
     its peak may lie off the surface by up to a few centimetres, where a model trained on
     such surfaces does better; within ``near`` of the model's depth the peak is trusted on
-    any surface. Parameter-free: a model option at inference (``LCTNet(refine=window)``),
+    any surface. With ``fallback`` > 0, a pixel whose window holds less than that share of
+    its profile's strongest return looks for the peak over the whole profile (the model's
+    depth hedged between two surfaces lies where neither answers; the same gate then
+    applies). Parameter-free: a model option at inference (``LCTNet(refine=window)``),
     never seen in training.
 
     The defaults and why (docs/concepts.md, "Depth refined at the LCT's peak"): 2-bin sums
@@ -136,12 +159,14 @@ class PeakRefine(nn.Module):
     quarter and leaves a mean RMSE of 3.4-4.5 mm on planes where 1 leaves 1.8-3.2), a 4 cm
     window (at the edges of a plate the models' depth is off by 2 cm and more), a slope
     bound of 0.05 (a plane tilted by under 3 degrees) and short moves of at most 7.5 mm kept
-    on any surface (longer ones off flat surfaces cost validation RMSE).
+    on any surface (longer ones off flat surfaces cost validation RMSE); ``fallback`` off
+    (the shipped models set it by ``refine_fallback``, chosen per model on validation).
     """
 
     def __init__(self, geometry: CaptureGeometry, window: float = 0.04,
                  time_binning: int = 2, oversample: float = 2.0, lateral: int = 1,
-                 snr: float = 10.0, max_slope: float = 0.05, near: float = 0.0075):
+                 snr: float = 10.0, max_slope: float = 0.05, near: float = 0.0075,
+                 fallback: float = 0.0):
         super().__init__()
         from baselines.geometry import Scan
         from baselines.lct import LCT
@@ -162,6 +187,7 @@ class PeakRefine(nn.Module):
         self.k_bg = early_bins(g)
         self.max_slope, self.pitch = float(max_slope), g.wall_size / g.n_points
         self.near = float(near)
+        self.fallback = check_fallback(fallback)
         if not 0 <= self.near <= self.window:
             raise ValueError(f"refine near: expected 0 <= near <= window = {window} m, "
                              f"got {near}")
@@ -178,7 +204,8 @@ class PeakRefine(nn.Module):
         return F.interpolate(vol, scale_factor=float(r), mode="bilinear", align_corners=False)
 
     def forward(self, depth: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        refined = local_peak_depth(depth, self.profile(tau), self.lct.v_centres, self.window)
+        refined = local_peak_depth(depth, self.profile(tau), self.lct.v_centres, self.window,
+                                   self.fallback)
         keep = (depth_slope(refined, self.pitch) <= self.max_slope) | (
             (refined - depth).abs() <= self.near)
         return torch.where(keep, refined, depth)
