@@ -190,6 +190,15 @@ class LCT(LinearOperator, nn.Module):
         of ``z_range`` a ``v`` cell spans at most the native depth step ``delta_t / 2``
         (``v = d^2`` is uniform, so a fixed count resolves near depths more coarsely), and
         never fewer than the window's bins.
+    band : float
+        In ``(0, 1]``: the share of the ``v`` axis' frequencies kept, up to its Nyquist
+        frequency (1: all, the exact transform). Below 1, every spectrum (kernel, adjoint,
+        filter) is zero above ``band`` times the Nyquist frequency along ``v``: the
+        operator is the LCT followed by an ideal low-pass along ``v`` (still linear, with
+        :meth:`A_adjoint` the exact adjoint of :meth:`A`), and impl ``'matmul'`` computes
+        only the frequencies kept (about ``band`` times the products). Where the ``v`` grid
+        oversamples the bins (``oversample`` above 1), the upper part of the band carries
+        little of the signal (docs/concepts.md, "Depth refined at the LCT's peak").
     impl : {'fft', 'matmul'}
         ``torch.fft`` with sparse resampling (default), or dense matrix products only (real
         DFT matrices on the padded grid; the same operator to rounding, exportable to ONNX);
@@ -204,7 +213,7 @@ class LCT(LinearOperator, nn.Module):
 
     def __init__(self, scan: Scan, z_range=None, *, z=None, snr: float = 10.0,
                  radiometry: str = "diffuse", method: str = "wiener",
-                 oversample: float | None = None, impl: str = "fft"):
+                 oversample: float | None = None, band: float = 1.0, impl: str = "fft"):
         super().__init__()
         axes = confocal_axes(scan, "lct")
         if radiometry not in RADIOMETRY:
@@ -213,6 +222,9 @@ class LCT(LinearOperator, nn.Module):
             raise ValueError(f"method: expected 'wiener' or 'bp', got {method!r}")
         if not snr > 0:
             raise ValueError(f"snr: expected > 0, got {snr}")
+        if isinstance(band, bool) or not isinstance(band, (int, float)) or not 0 < band <= 1:
+            raise ValueError(f"band: expected a share of the v axis' frequencies in (0, 1], "
+                             f"got {band!r}")
         self.scan, self.method, self.snr, self.radiometry = scan, method, float(snr), radiometry
         z_lo, z_hi = scan.default_z_range() if z_range is None else map(float, z_range)
         if not (0 < z_lo < z_hi):
@@ -262,6 +274,9 @@ class LCT(LinearOperator, nn.Module):
         self.m, self.hw = m, (h, w)
         self.pad = (fast_len(2 * m - 1), fast_len(2 * h - 1), fast_len(2 * w - 1))
         lv, ly, lx = self.pad
+        # v frequencies 0 .. kv_keep - 1 kept (of lv // 2 + 1 in a real half spectrum)
+        self.band = float(band)
+        self.kv_keep = min(lv // 2, int(math.floor(self.band * (lv // 2) + 1e-9))) + 1
         oy = torch.arange(-(h - 1), h, dtype=torch.float64)
         ox = torch.arange(-(w - 1), w, dtype=torch.float64)
         r2 = (oy[:, None] * axes.dy) ** 2 + (ox[None, :] * axes.dx) ** 2
@@ -302,6 +317,11 @@ class LCT(LinearOperator, nn.Module):
                 spec = kf.conj()
             else:  # Wiener: conj(K) / (|K|^2 + 1 / snr)
                 spec = kf.conj() / (kf.real ** 2 + kf.imag ** 2 + 1.0 / self.snr)
+            lv = self.pad[0]
+            if self.kv_keep < lv // 2 + 1:  # the v frequencies above the band: zero
+                k = torch.arange(spec.shape[0], device=device)
+                spec = torch.where((torch.minimum(k, lv - k) >= self.kv_keep).view(-1, 1, 1),
+                                   torch.zeros((), dtype=spec.dtype, device=device), spec)
             self._spectra[key] = spec
         return self._spectra[key]
 
@@ -321,7 +341,8 @@ class LCT(LinearOperator, nn.Module):
         if key not in self._dense:
             (lv, ly, lx), (m, (h, w)) = self.pad, (self.m, self.hw)
             if name.startswith("spec_"):
-                spec = self._spectrum(name[5:], dt, device, half=0)  # (Kv, Ly, Lx)
+                spec = self._spectrum(name[5:], dt, device, half=0)  # (lv // 2 + 1, Ly, Lx)
+                spec = spec[:self.kv_keep]  # the band's frequencies: (Kv, Ly, Lx)
                 ky = even_matrices(h, ly)[1].to(device)
                 kx = even_matrices(w, lx)[1].to(device)
                 wts = even_weights(ly, ky)[:, None] * even_weights(lx, kx)[None, :]
@@ -329,7 +350,9 @@ class LCT(LinearOperator, nn.Module):
                 self._dense[key] = (spec.real.contiguous(), spec.imag.contiguous())
             elif name.startswith("dftv"):  # dftv[:PRE][:POST]: resamplings fused in
                 _, pre, post = (name.split(":") + ["", ""])[:3]
-                mats = dft_matrices(m, lv, real=True)
+                mats = dft_matrices(m, lv, real=True)  # the band's frequencies only
+                mats = {"c": mats["c"][:self.kv_keep], "s": mats["s"][:self.kv_keep],
+                        "gc": mats["gc"][:, :self.kv_keep], "gs": mats["gs"][:, :self.kv_keep]}
                 if pre:  # (Kv, M) @ (M, n): the DFT of the resampled input
                     a = getattr(self, pre).to_dense()
                     mats["c"], mats["s"] = mats["c"] @ a, mats["s"] @ a
@@ -358,9 +381,9 @@ class LCT(LinearOperator, nn.Module):
         complex output (a long squared-distance grid next to the wall's, as in a fine LCT);
         False, the wall's transforms first on the real input and the real DFT along v on the
         padded wall (a short grid)."""
-        (lv, ly, lx), (h, w) = self.pad, self.hw
+        (_, ly, lx), (h, w) = self.pad, self.hw
         n_in, n_out = self._v_lengths(pre, post)
-        kv = lv // 2 + 1
+        kv = self.kv_keep
         wall = ly * h * w + ly * w * lx  # one real pass of both wall transforms, per slice
         v_first = 2 * kv * (n_in + n_out) * h * w + 4 * kv * wall
         wall_first = (n_in + n_out) * wall + 2 * kv * (n_in + n_out) * ly * lx

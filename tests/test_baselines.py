@@ -178,6 +178,37 @@ def test_fk_and_lct_agree_on_a_plane():
     assert (ml.depth[0][both] - 0.55).abs().median() <= dz
 
 
+def test_lct_band_keeps_a_share_of_the_frequencies_along_v():
+    """``band``: 1 is the transform itself, bit for bit; below 1 the spectra are zero above
+    that share of the v axis' Nyquist frequency (the output is low-passed along v, not
+    across the wall), impl 'matmul' holds only the frequencies kept, a point scatterer
+    still comes back at its depth, and a bad share is refused with the option named."""
+    p = (0.1, -0.15, 0.6)
+    scan = make_scan("confocal", n_bins=300)
+    tau = point(scan, p)
+    full = LCT(scan, Z_RANGE, oversample=2.0)
+    same = LCT(scan, Z_RANGE, oversample=2.0, band=1)
+    half = LCT(scan, Z_RANGE, oversample=2.0, band=0.5)
+    torch.testing.assert_close(same(tau), full(tau), rtol=0, atol=0)
+    lv = full.pad[0]
+    assert full.kv_keep == lv // 2 + 1 and half.kv_keep == lv // 4 + 1
+    spec = half._spectrum("filter", torch.float64, "cpu")  # (lv, Ly, Lx // 2 + 1)
+    k = torch.arange(lv)
+    high = torch.minimum(k, lv - k) >= half.kv_keep
+    assert spec[high].abs().max() == 0 and spec[~high].abs().amax((1, 2)).min() > 0
+    vol = half.forward_v(tau)  # a low-pass along v: its spectrum along v stops at the band
+    f = torch.fft.rfft(vol, n=lv, dim=1).abs()
+    assert float(f[:, half.kv_keep + 2:].max() / f.max()) < 0.05
+    x, y, z = peak_xyz(half(tau), half.z, scan)
+    assert abs(z - p[2]) <= float(half.z[1] - half.z[0])
+    assert abs(x - p[0]) <= scan.axes.dx and abs(y - p[1]) <= scan.axes.dy
+    mm = LCT(scan, Z_RANGE, oversample=2.0, band=0.5, impl="matmul")
+    assert mm._dense_get("dftv:resample:", torch.float64, "cpu")["c"].shape[0] == mm.kv_keep
+    for bad in (0, -0.5, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="band"):
+            LCT(scan, Z_RANGE, band=bad)
+
+
 def test_lct_handles_any_number_of_bins_and_the_bp_variant():
     p = (0.1, -0.15, 0.6)
     for n_bins in (97, 211, 300):  # any T: a prime, an odd, a window cut by the depth range
@@ -252,17 +283,19 @@ def _in_order(lct, v_first: bool, fn, u):
 @pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
 @pytest.mark.parametrize("grid", [(7, 70, 0.025, None), (6, 60, 0.03, 0.805)],
                          ids=["odd lateral padding", "odd v padding"])
-def test_lct_matmul_form_equals_the_fft_form(dtype, tol, grid):
+@pytest.mark.parametrize("band", [1.0, 0.55])
+def test_lct_matmul_form_equals_the_fft_form(dtype, tol, grid, band):
     """impl='matmul' (dense matrices only, what ONNX export uses) is the same operator:
     forward, forward_v, A, A_adjoint (their resamplings fused into the DFTs) and the bare
     spectrum products (what the iterative solvers call) agree with the FFT form to
     rounding, with odd and with even padded lengths along v and across the wall, in either
-    order (the DFT along v first, or the wall's transforms), and A / A_adjoint stay exact
-    adjoints (a dot-product test); gradients flow."""
+    order (the DFT along v first, or the wall's transforms), with all the frequencies along
+    v or a share of them (``band``: the matrices cropped, the FFT's spectra zeroed), and
+    A / A_adjoint stay exact adjoints (a dot-product test); gradients flow."""
     n, n_bins, dt, oversample = grid
     scan = make_scan("confocal", n=n, n_bins=n_bins, dt=dt)
-    a = LCT(scan, (0.2, 0.8), oversample=oversample)
-    b = LCT(scan, (0.2, 0.8), oversample=oversample, impl="matmul")
+    a = LCT(scan, (0.2, 0.8), oversample=oversample, band=band)
+    b = LCT(scan, (0.2, 0.8), oversample=oversample, impl="matmul", band=band)
     assert b.pad[0] % 2 == (oversample is not None) and b.pad[1] % 2 == (oversample is None)
     g = torch.Generator().manual_seed(1)
     tau = torch.rand(2, n_bins, n, n, generator=g, dtype=dtype)

@@ -188,6 +188,18 @@ def test_refine_is_an_eval_only_option_of_the_physics_model():
     assert falls.refiner.fallback == 0.1 and refined.refiner.fallback == 0.0
     with torch.no_grad():
         torch.testing.assert_close(falls(tau)[:, 1:], a[:, 1:], rtol=0, atol=0)
+    for bad in (0, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="refine_band"):
+            build_model("physics", g, refine=0.04, refine_band=bad, **opts)
+    banded = build_model("physics", g, refine=0.04, refine_band=0.5, **opts).eval()
+    banded.load_state_dict(plain.state_dict())
+    assert banded.refiner.lct.band == 0.5 and refined.refiner.lct.band == 1.0
+    lv = banded.refiner.lct.pad[0]
+    assert banded.refiner.lct.kv_keep == lv // 4 + 1
+    with torch.no_grad():
+        d = banded(tau)
+        torch.testing.assert_close(d[:, 1:], a[:, 1:], rtol=0, atol=0)
+        assert ((d[:, 0] >= g.z_min) & (d[:, 0] <= g.z_max)).all()
     with pytest.raises(ValueError, match="window"):
         PeakRefine(g, window=0)
     with pytest.raises(ValueError, match="near"):

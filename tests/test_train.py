@@ -1067,8 +1067,31 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
     assert falls.refiner.fallback == 0.1 and falls.refiner.lateral == 2  # the rest kept
     with pytest.raises(ValueError, match="refine_fallback"):
         shipping.reship("tiny", refine_fallback=1.0)
+    banded = load_checkpoint(shipping.reship("tiny", refine_band=0.5))
+    assert banded.refiner.lct.band == 0.5 and banded.refiner.fallback == 0.1
+    with pytest.raises(ValueError, match="refine_band"):
+        shipping.reship("tiny", refine_band=0.0)
+    with pytest.raises(ValueError, match="not inference settings"):
+        shipping.reship("tiny", refine_window=0.04)
     with pytest.raises(FileNotFoundError, match="no shipped model"):
         shipping.reship("nothing_here", refine=0.04)
+
+
+def test_shipping_refuses_physics_settings_on_another_family_naming_them():
+    """``train.ship``'s settings are :data:`nlosnet.models.INFERENCE_OPTIONS`, each checked by
+    one function; the physics family's own are refused on another family's checkpoint, the
+    error naming those given."""
+    from nlosnet.models import INFERENCE_OPTIONS
+    from train import ship as shipping
+
+    assert set(shipping._CHECKS) == set(INFERENCE_OPTIONS)
+    ck = {"config": json.dumps({"model": {"family": "unet", "options": {}}}),
+          "geometry": json.dumps({"n_points": 8})}
+    with pytest.raises(ValueError, match=r"^refine, refine_band: physics-family options; "
+                                         r"x.pt is a unet model"):
+        shipping._set_options(ck, "x.pt", refine_band=0.5, refine=0.04, views=None)
+    cfg = json.loads(shipping._set_options(ck, "x.pt", views=4, refine=None))
+    assert cfg["model"]["options"] == {"views": 4}
 
 
 @pytest.mark.parametrize("family", sorted(MODELS))

@@ -19,60 +19,65 @@ from pathlib import Path
 
 import torch
 
-from nlosnet.models.refine import check_fallback, check_lateral, check_refine
+from nlosnet.models import INFERENCE_OPTIONS
+from nlosnet.models.refine import check_band, check_fallback, check_lateral, check_refine
 from nlosnet.models.unet import VIEWS, check_views, check_window
 from train.loop import _atomic_bytes, save_torch
 
 ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 
-def _set_options(ck: dict, source, views=None, depth_window=None, albedo_in_mask=None,
-                 refine=None, refine_lateral=None, refine_fallback=None) -> str:
-    """The checkpoint's config (JSON) with the inference settings given (not None) set in
-    ``model.options``, each checked; ``source`` names the checkpoint in errors."""
+# the inference settings of the physics family only, and how each is checked (the names are
+# nlosnet.models.INFERENCE_OPTIONS; n: the scan's points per side)
+PHYSICS_ONLY = ("albedo_in_mask", "refine", "refine_lateral", "refine_fallback", "refine_band")
+_CHECKS = {"views": lambda v, n: check_views(v),
+           "depth_window": lambda v, n: check_window(v, 1),  # the build checks slabs
+           "albedo_in_mask": lambda v, n: bool(v),
+           "refine": lambda v, n: check_refine(v),
+           "refine_lateral": check_lateral,
+           "refine_fallback": lambda v, n: check_fallback(v),
+           "refine_band": lambda v, n: check_band(v)}
+assert set(_CHECKS) == set(INFERENCE_OPTIONS) and set(PHYSICS_ONLY) <= set(_CHECKS)
+
+
+def _set_options(ck: dict, source, **options) -> str:
+    """The checkpoint's config (JSON) with the inference settings given (not None;
+    :data:`nlosnet.models.INFERENCE_OPTIONS`) set in ``model.options``, each checked;
+    ``source`` names the checkpoint in errors."""
+    unknown = sorted(set(options) - set(_CHECKS))
+    if unknown:
+        raise ValueError(f"{unknown}: not inference settings ({', '.join(_CHECKS)})")
+    given = {k: v for k, v in options.items() if v is not None}
     cfg = json.loads(ck["config"])
     opts = cfg["model"].setdefault("options", {})
-    physics_only = (albedo_in_mask, refine, refine_lateral, refine_fallback)
-    if any(v is not None for v in physics_only) and cfg["model"]["family"] != "physics":
-        raise ValueError(f"albedo_in_mask, refine, refine_lateral, refine_fallback: "
-                         f"physics-family options; {source} is a "
+    physics = [k for k in PHYSICS_ONLY if k in given]
+    if physics and cfg["model"]["family"] != "physics":
+        raise ValueError(f"{', '.join(physics)}: physics-family options; {source} is a "
                          f"{cfg['model']['family']} model")
-    if albedo_in_mask is not None:
-        opts["albedo_in_mask"] = bool(albedo_in_mask)
-    if refine is not None:
-        opts["refine"] = check_refine(refine)
-    if refine_lateral is not None:
-        n_points = json.loads(ck["geometry"])["n_points"]
-        opts["refine_lateral"] = check_lateral(refine_lateral, n_points)
-    if refine_fallback is not None:
-        opts["refine_fallback"] = check_fallback(refine_fallback)
-    if views is not None:
-        opts["views"] = check_views(views)
-    if depth_window is not None:
-        opts["depth_window"] = check_window(depth_window, 1)  # the build checks slabs
+    n_points = json.loads(ck["geometry"])["n_points"]
+    for key, value in given.items():
+        opts[key] = _CHECKS[key](value, n_points)
     return json.dumps(cfg)
 
 
 def ship(run, name: str, reproduce: str, test_table: str | None = None,
-         onnx: bool = False, views: int | None = None,
-         depth_window: int | None = None, albedo_in_mask: bool | None = None,
-         refine: float | None = None, refine_lateral: int | None = None,
-         refine_fallback: float | None = None) -> Path:
-    """``views``: ship the model averaging its maps over that many symmetries of the scan
-    (``model.options.views``, set in the shipped config; the weights are the run's);
-    ``depth_window``: likewise the slabs of its local soft argmax (0: the mean over all;
-    :class:`~nlosnet.models.unet.MapsHead`), chosen on validation; ``albedo_in_mask``: the
-    albedo multiplied by the mask's probability at inference and ``refine``: the depth moved
-    to the LCT's peak within that many metres, ``refine_lateral``: that LCT on means of so many
-    points per side, ``refine_fallback``: the whole profile searched where the window holds
-    less than that share of a pixel's strongest return (physics family,
-    :class:`~nlosnet.models.physics.LCTNet`). The card's ``config`` is the shipped one and
+         onnx: bool = False, **options) -> Path:
+    """Ship a training run's best checkpoint as ``name``. ``options``: inference settings
+    (:data:`nlosnet.models.INFERENCE_OPTIONS`, None: the run's own) set in the shipped
+    config, the weights the run's, each chosen on validation: ``views`` (the maps averaged
+    over that many symmetries of the scan), ``depth_window`` (the slabs of the local soft
+    argmax; 0: the mean over all; :class:`~nlosnet.models.unet.MapsHead`), and for the
+    physics family (:class:`~nlosnet.models.physics.LCTNet`) ``albedo_in_mask`` (the albedo
+    multiplied by the mask's probability), ``refine`` (the depth moved to the LCT's peak
+    within that many metres), ``refine_lateral`` (that LCT on means of so many points per
+    side), ``refine_fallback`` (the whole profile searched where the window holds less than
+    that share of a pixel's strongest return) and ``refine_band`` (the share of that LCT's
+    frequencies along v kept). The card's ``config`` is the shipped one and
     ``trained.options`` the run's own."""
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
-    slim["config"] = _set_options(ck, run, views, depth_window, albedo_in_mask, refine,
-                                  refine_lateral, refine_fallback)
+    slim["config"] = _set_options(ck, run, **options)
     side = json.loads((run / "best.json").read_text())
     with open(run / "metrics.csv") as fh:
         curve = list(csv.DictReader(fh))
@@ -84,21 +89,17 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
 
 
 def reship(name: str, test_table: str | None = None, onnx: bool = False,
-           views: int | None = None, depth_window: int | None = None,
-           albedo_in_mask: bool | None = None, refine: float | None = None,
-           refine_lateral: int | None = None,
-           refine_fallback: float | None = None) -> Path:
-    """A shipped model shipped again with other inference settings (as :func:`ship`): its
-    weights, training record, curve and recipe unchanged, its config's options and (when
-    given) its test table replaced. For settings chosen after the run's folder is gone
-    (runs are regenerated, not kept)."""
+           **options) -> Path:
+    """A shipped model shipped again with other inference settings (``options``, as
+    :func:`ship`): its weights, training record, curve and recipe unchanged, its config's
+    options and (when given) its test table replaced. For settings chosen after the run's
+    folder is gone (runs are regenerated, not kept)."""
     pt, card_path = ZOO / f"{name}.pt", ZOO / f"{name}.json"
     if not pt.exists() or not card_path.exists():
         raise FileNotFoundError(f"{pt}: no shipped model of that name (nlosnet/zoo)")
     ck = torch.load(pt, weights_only=True, map_location="cpu")
     slim = dict(ck)
-    slim["config"] = _set_options(ck, pt, views, depth_window, albedo_in_mask, refine,
-                                  refine_lateral, refine_fallback)
+    slim["config"] = _set_options(ck, pt, **options)
     card = json.loads(card_path.read_text())
     card["config"] = json.loads(slim["config"])
     if test_table is not None:
@@ -172,11 +173,16 @@ def main() -> int:
                     help="search a pixel's whole LCT profile where the refinement's window "
                          "holds less than A of its strongest return (model.options."
                          "refine_fallback; 0: never; physics family)")
+    ap.add_argument("--refine-band", type=float, metavar="B",
+                    help="keep the share B of that LCT's frequencies along its squared-"
+                         "distance axis (model.options.refine_band; 1: all; about B times "
+                         "its cost; physics family)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
     opts = dict(views=args.views, depth_window=args.depth_window,
                 albedo_in_mask=args.albedo_in_mask, refine=args.refine,
-                refine_lateral=args.refine_lateral, refine_fallback=args.refine_fallback)
+                refine_lateral=args.refine_lateral, refine_fallback=args.refine_fallback,
+                refine_band=args.refine_band)
     if args.zoo:
         if args.name or args.reproduce:
             ap.error("--name and --reproduce are a run's: --zoo keeps the shipped model's")

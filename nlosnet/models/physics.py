@@ -61,17 +61,25 @@ def _binned_lct(g: CaptureGeometry, binning: int, planes: int, **kwargs):
     return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
 
 
-def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0):
+def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0, band=1.0):
     """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`,
-    its LCT on means of ``lateral`` x ``lateral`` scan points, the whole profile searched
-    below ``fallback`` of its strongest return), or None for 0; a ValueError naming the
-    option otherwise (checked when the refinement is off as well)."""
-    from nlosnet.models.refine import PeakRefine, check_fallback, check_lateral, check_refine
+    its LCT on means of ``lateral`` x ``lateral`` scan points keeping the share ``band`` of
+    its frequencies along v, the whole profile searched below ``fallback`` of its strongest
+    return), or None for 0; a ValueError naming the option otherwise (checked when the
+    refinement is off as well)."""
+    from nlosnet.models.refine import (
+        PeakRefine,
+        check_band,
+        check_fallback,
+        check_lateral,
+        check_refine,
+    )
 
     window = check_refine(refine)
     lateral = check_lateral(lateral, g.n_points)
-    fallback = check_fallback(fallback)
-    return PeakRefine(g, window=window, lateral=lateral, fallback=fallback) if window else None
+    fallback, band = check_fallback(fallback), check_band(band)
+    return PeakRefine(g, window=window, lateral=lateral, fallback=fallback,
+                      band=band) if window else None
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
@@ -136,7 +144,9 @@ class LCTNet(nn.Module):
     ``r`` x ``r`` scan points, the blocks' profiles interpolated bilinearly onto the points (a
     quarter of the cost at ``r = 2``); ``refine_fallback = a``: a pixel whose window holds
     less than ``a`` of its profile's strongest return takes the peak of the whole profile
-    (:func:`~nlosnet.models.refine.local_peak_depth`). Inference settings, like ``views``:
+    (:func:`~nlosnet.models.refine.local_peak_depth`); ``refine_band = b``: that LCT keeps the
+    share ``b`` of its frequencies along v (about ``b`` times its cost). Inference settings,
+    like ``views``:
     training never sees them (:meth:`forward_prepared` does not refine: it has no full-resolution
     transient).
     """
@@ -148,10 +158,11 @@ class LCTNet(nn.Module):
                  evidence: bool = True, gain: float = 5.0, norm: str = "group",
                  counts_binning: int = 1, residual: bool = False, views: int = 1,
                  depth_window: int = 0, albedo_in_mask: bool = False, refine: float = 0.0,
-                 refine_lateral: int = 1, refine_fallback: float = 0.0):
+                 refine_lateral: int = 1, refine_fallback: float = 0.0,
+                 refine_band: float = 1.0):
         super().__init__()
         self.geometry, self.features = geometry, int(features)
-        self.refiner = _refiner(geometry, refine, refine_lateral, refine_fallback)
+        self.refiner = _refiner(geometry, refine, refine_lateral, refine_fallback, refine_band)
         self.albedo_in_mask = bool(albedo_in_mask)
         self.views = check_views(views)
         self.binning = int(time_binning)

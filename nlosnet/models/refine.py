@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nlosnet.geometry import CaptureGeometry
-from nlosnet.models.normalise import bin_mean, early_bins, scale_counts, subtract_background
+from nlosnet.models.normalise import bin_sum, early_bins, subtract_background
 
 
 def check_refine(refine) -> float:
@@ -51,6 +51,16 @@ def check_fallback(fallback) -> float:
         raise ValueError(f"refine_fallback: expected a share of the strongest return in "
                          f"[0, 1) (0 = off), got {fallback!r}")
     return float(fallback)
+
+
+def check_band(band) -> float:
+    """``refine_band`` (the share of the v axis' frequencies :class:`PeakRefine`'s LCT keeps;
+    1 = all, :class:`baselines.lct.LCT`'s ``band``) as a float in ``(0, 1]``, or a ValueError
+    naming the option."""
+    if isinstance(band, bool) or not isinstance(band, (int, float)) or not 0 < band <= 1:
+        raise ValueError(f"refine_band: expected a share of the LCT's frequencies along v "
+                         f"in (0, 1] (1 = all), got {band!r}")
+    return float(band)
 
 
 def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
@@ -92,24 +102,45 @@ def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
     v0, dv = v[0], v[1] - v[0]
     d_hi = float(v[-1].sqrt()) + window  # the widest the window gets, in cells
     half = max(1, int(math.ceil(2 * d_hi * window / float(dv))))
-    near = torch.round((depth * depth - v0) / dv).clamp(0, k - 1).long()  # (B, 1, H, W)
-    offs = torch.arange(-half, half + 1, device=depth.device).view(1, -1, 1, 1)
-    cand = (near + offs).clamp(0, k - 1)  # (B, 2 half + 1, H, W)
-    inside = (v[cand].clamp_min(0).sqrt() - depth).abs() <= window
-    vals = torch.where(inside, volume.gather(1, cand), -1.0)
-    best = cand.gather(1, vals.argmax(1, keepdim=True))
+    # the cells last, (B, H, W, K): a view here; in onnxruntime the reductions and gathers
+    # along the last axis are several times faster than along the second (1.6 against 0.3
+    # ms for the whole profile's argmax at 64 x 64)
+    vol, d = volume.permute(0, 2, 3, 1), depth.permute(0, 2, 3, 1)  # (B, H, W, K), (.., 1)
+    near = torch.round((d * d - v0) / dv).clamp(0, k - 1).long()  # (B, H, W, 1)
+    offs = torch.arange(-half, half + 1, device=depth.device)
+    cand = (near + offs).clamp(0, k - 1)  # (B, H, W, 2 half + 1)
+    v_cand = v0 + cand.to(depth.dtype) * dv  # v[cand] on the uniform grid, without a gather
+    inside = (v_cand.clamp_min(0).sqrt() - d).abs() <= window
+    vals = torch.where(inside, vol.gather(-1, cand), -1.0)
+    best = cand.gather(-1, vals.argmax(-1, keepdim=True))  # (B, H, W, 1)
     if fallback > 0:  # no return near the model's depth: the profile's strongest cell
-        arg = volume.argmax(1, keepdim=True)  # one pass; its value gathered
-        weak = vals.amax(1, keepdim=True) < fallback * volume.gather(1, arg)
+        arg = vol.argmax(-1, keepdim=True)  # one pass; its value gathered
+        weak = vals.amax(-1, keepdim=True) < fallback * vol.gather(-1, arg)
         best = torch.where(weak, arg, best)
-    below = volume.gather(1, (best - 1).clamp_min(0))
-    peak = volume.gather(1, best)
-    above = volume.gather(1, (best + 1).clamp_max(k - 1))
+    below = vol.gather(-1, (best - 1).clamp_min(0))
+    peak = vol.gather(-1, best)
+    above = vol.gather(-1, (best + 1).clamp_max(k - 1))
     curv = below - 2 * peak + above
     inner = (best > 0) & (best < k - 1) & (curv < 0)
     shift = torch.where(inner, 0.5 * (below - above) / torch.where(inner, curv, -1.0), 0.0)
     v_peak = v0 + (best.to(depth.dtype) + shift.clamp(-0.5, 0.5)) * dv
-    return torch.where(peak > 0, v_peak.clamp_min(0).sqrt(), depth)
+    return torch.where(peak > 0, v_peak.clamp_min(0).sqrt(), d).permute(0, 3, 1, 2)
+
+
+def bilinear_matrix(n: int, r: int) -> torch.Tensor:
+    """``(r n, n)`` float32: linear interpolation from ``n`` block centres onto the ``r n``
+    points they cover, as ``torch.nn.functional.interpolate(..., scale_factor=r,
+    mode='bilinear', align_corners=False)`` does along one axis (a point beyond the first
+    or last centre takes that block's value)."""
+    src = ((torch.arange(r * n, dtype=torch.float64) + 0.5) / r - 0.5).clamp_min(0)
+    i0 = src.floor().long().clamp_max(n - 1)
+    i1 = (i0 + 1).clamp_max(n - 1)
+    w1 = src - i0
+    mat = torch.zeros(r * n, n, dtype=torch.float64)
+    rows = torch.arange(r * n)
+    mat.index_put_((rows, i0), 1 - w1, accumulate=True)
+    mat.index_put_((rows, i1), w1, accumulate=True)
+    return mat.float()
 
 
 def depth_slope(depth: torch.Tensor, pitch: float) -> torch.Tensor:
@@ -134,7 +165,7 @@ class PeakRefine(nn.Module):
 
     ``forward(depth (B, 1, H, W), tau (B, T, H, W)) -> (B, 1, H, W)``. The transient's
     background (its first bins, as the models measure it) is subtracted, ``time_binning``
-    bins and ``lateral`` x ``lateral`` scan points are averaged, and the Wiener LCT
+    bins are summed and ``lateral`` x ``lateral`` scan points averaged, and the Wiener LCT
     (:class:`baselines.lct.LCT`, ``oversample`` cells per bin along its squared-distance
     axis) gives the magnitude of the volume on its own grid (:meth:`~baselines.lct.LCT.
     forward_v`), the blocks' profiles interpolated bilinearly onto their points (each
@@ -149,8 +180,11 @@ class PeakRefine(nn.Module):
     any surface. With ``fallback`` > 0, a pixel whose window holds less than that share of
     its profile's strongest return looks for the peak over the whole profile (the model's
     depth hedged between two surfaces lies where neither answers; the same gate then
-    applies). Parameter-free: a model option at inference (``LCTNet(refine=window)``),
-    never seen in training.
+    applies). With ``band`` below 1, the LCT keeps only that share of its frequencies along
+    its squared-distance axis (:class:`baselines.lct.LCT`'s ``band``): its grid has 2 cells
+    per bin, so the upper half of the band carries little of the signal, and each
+    frequency dropped is a share of the LCT's products saved. Parameter-free: a model option
+    at inference (``LCTNet(refine=window)``), never seen in training.
 
     The defaults and why (docs/concepts.md, "Depth refined at the LCT's peak"): 2-bin sums
     with 2 cells per bin (the grid is uniform in ``d^2``, so with one cell per bin of 2 cm
@@ -160,13 +194,15 @@ class PeakRefine(nn.Module):
     window (at the edges of a plate the models' depth is off by 2 cm and more), a slope
     bound of 0.05 (a plane tilted by under 3 degrees) and short moves of at most 7.5 mm kept
     on any surface (longer ones off flat surfaces cost validation RMSE); ``fallback`` off
-    (the shipped models set it by ``refine_fallback``, chosen per model on validation).
+    (the shipped models set it by ``refine_fallback``, chosen per model on validation);
+    ``band`` 1 (the shipped models set it by ``refine_band``, chosen per model on validation
+    for speed: docs/concepts.md, "Depth refined at the LCT's peak").
     """
 
     def __init__(self, geometry: CaptureGeometry, window: float = 0.04,
                  time_binning: int = 2, oversample: float = 2.0, lateral: int = 1,
                  snr: float = 10.0, max_slope: float = 0.05, near: float = 0.0075,
-                 fallback: float = 0.0):
+                 fallback: float = 0.0, band: float = 1.0):
         super().__init__()
         from baselines.geometry import Scan
         from baselines.lct import LCT
@@ -183,7 +219,10 @@ class PeakRefine(nn.Module):
                                   g.n_bins // self.binning, g.delta_t * self.binning,
                                   g.t_start)
         self.lct = LCT(scan, (g.z_min, g.z_max), z=torch.tensor([g.z_min, g.z_max]),
-                       snr=snr, oversample=oversample)  # its depth planes go unused
+                       snr=snr, oversample=oversample, band=check_band(band))
+        # (its depth planes go unused)
+        n = g.n_points // self.lateral  # the blocks' profiles up to the points, per axis
+        self.register_buffer("upsample", bilinear_matrix(n, self.lateral), persistent=False)
         self.k_bg = early_bins(g)
         self.max_slope, self.pitch = float(max_slope), g.wall_size / g.n_points
         self.near = float(near)
@@ -193,15 +232,24 @@ class PeakRefine(nn.Module):
                              f"got {near}")
 
     def profile(self, tau: torch.Tensor) -> torch.Tensor:
-        """``(B, T, H, W) -> (B, M, H, W)``: the magnitude of the LCT volume on its grid
+        """``(B, T, H, W) -> (B, M, H, W)``: the magnitude of the LCT volume of the
+        background-subtracted ``time_binning``-bin sums on its grid
         :attr:`baselines.lct.LCT.v_centres` (with ``lateral`` > 1, the blocks' profiles
-        interpolated bilinearly between the blocks' centres onto their points)."""
-        x = bin_mean(scale_counts(subtract_background(tau, self.k_bg)), self.binning)
+        interpolated bilinearly between the blocks' centres onto their points). Not scaled:
+        the peak search depends on a profile only up to a positive factor (argmaxes, shares
+        of the strongest return, the parabola's vertex), so the transient is not divided by
+        its mean (three passes over the full transient saved)."""
+        x = bin_sum(subtract_background(tau, self.k_bg), self.binning)
         if self.lateral == 1:
             return self.lct.forward_v(x).abs()
-        r = self.lateral
-        vol = self.lct.forward_v(F.avg_pool2d(x, r)).abs()
-        return F.interpolate(vol, scale_factor=float(r), mode="bilinear", align_corners=False)
+        vol = self.lct.forward_v(F.avg_pool2d(x, self.lateral)).abs()  # (B, M, h, w)
+        # bilinear as two matrix products on the cells-last layout that local_peak_depth
+        # reads (in onnxruntime faster than Resize, and no transpose of the full profile)
+        up = self.upsample.to(vol.dtype)  # (H, h), the same along both axes
+        (big, n), m = up.shape, vol.shape[1]
+        cl = up @ vol.permute(0, 2, 3, 1).reshape(-1, n, m)  # along W: (B h, W, M)
+        cl = up @ cl.reshape(-1, n, big * m)  # along H: (B, H, W M)
+        return cl.reshape(-1, big, big, m).permute(0, 3, 1, 2)  # a view, (B, M, H, W)
 
     def forward(self, depth: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         refined = local_peak_depth(depth, self.profile(tau), self.lct.v_centres, self.window,
