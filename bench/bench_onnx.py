@@ -9,7 +9,10 @@ Run::
 
 Each ``--model`` is a shipped model's name (its ``nlosnet/zoo/NAME.onnx`` is used when it
 exists), a checkpoint (exported to a temporary folder first) or an exported ``.onnx`` file
-(with its sidecar; onnxruntime only). Input: the built-in demo scene
+(with its sidecar; onnxruntime only); a name or checkpoint may carry inference settings,
+``NAME@KEY=VALUE[,KEY=VALUE]`` as in ``bench/bench_models.py`` (exported with them), so
+that what a setting saves is timed beside the model as shipped, e.g. ``--model
+physics_confocal32@refine_band=1 --model physics_confocal32``. Input: the built-in demo scene
 rendered by the forward model at the model's own geometry (32 x 32 or 64 x 64 points) at 1e4
 photons per scan point (Poisson counts), repeated to the batch. torch runs the model as
 trained (``torch.no_grad``, FFT light-cone layers); onnxruntime runs the exported graph
@@ -38,21 +41,44 @@ def _capture(photons: float, geometry, seed: int = 0) -> np.ndarray:
     return rng.poisson(np.clip(cap.transient, 0, None)).astype(np.float32)
 
 
-def _resolve(spec: str, tmp: Path):
+def _resolve(spec: str, tmp: Path, index: int = 0):
     """``(checkpoint or None, .onnx)`` for a shipped name, a checkpoint (exported first) or
-    an exported ``.onnx`` file (run as it is, in onnxruntime only)."""
+    an exported ``.onnx`` file (run as it is, in onnxruntime only). ``NAME@KEY=VALUE,...``
+    or ``PATH@...``: the shipped model or checkpoint with these inference settings in place
+    of its own (:func:`nlosnet.models.parse_model_spec`; the checkpoint rewritten into
+    ``tmp`` and exported), so that a setting's cost is timed beside the model as shipped,
+    e.g. ``physics_confocal32@refine_band=1`` against ``physics_confocal32``."""
+    import json
+
+    import torch
+
     from nlosnet import zoo
     from nlosnet.export import export_onnx
+    from nlosnet.models import parse_model_spec
 
-    if spec.endswith(".onnx"):
-        return None, Path(spec)
-    if spec in zoo.available():
-        pt, onnx_path = zoo.ZOO / f"{spec}.pt", zoo.ZOO / f"{spec}.onnx"
-        if onnx_path.exists():
+    try:
+        name, options = parse_model_spec(spec) if "@" in spec else (spec, {})
+    except ValueError as e:
+        raise SystemExit(f"--model: {e}") from None
+    if name.endswith(".onnx"):
+        if options:
+            raise SystemExit(f"--model {spec}: settings need a checkpoint or a shipped name, "
+                             f"not an exported .onnx")
+        return None, Path(name)
+    if name in zoo.available():
+        pt, onnx_path = zoo.ZOO / f"{name}.pt", zoo.ZOO / f"{name}.onnx"
+        if onnx_path.exists() and not options:
             return pt, onnx_path
     else:
-        pt = Path(spec)
-    onnx_path = tmp / f"{pt.parent.name}_{pt.stem}.onnx"
+        pt = Path(name)
+    stem = f"{index}_{pt.parent.name}_{pt.stem}"
+    if options:  # the checkpoint with these settings (the weights as they are)
+        ck = torch.load(pt, weights_only=True, map_location="cpu")
+        cfg = json.loads(ck["config"])
+        cfg["model"].setdefault("options", {}).update(options)
+        pt = tmp / f"{stem}.pt"
+        torch.save({**ck, "config": json.dumps(cfg)}, pt)
+    onnx_path = tmp / f"{stem}.onnx"
     export_onnx(pt, onnx_path)
     return pt, onnx_path
 
@@ -80,8 +106,8 @@ def bench(specs, batches=(1, 16), threads: int = 2, rounds: int = 5, reps: int =
     rows = []
     with tempfile.TemporaryDirectory() as td:
         entries = []
-        for spec in specs:
-            pt, onnx_path = _resolve(spec, Path(td))
+        for i, spec in enumerate(specs):
+            pt, onnx_path = _resolve(spec, Path(td), i)
             sess = OnnxModel(onnx_path, threads=threads)
             model = None if pt is None or onnx_only else load_checkpoint(pt)
             x1 = _capture(photons, sess.geometry)  # the scene at the model's own geometry
@@ -133,7 +159,8 @@ def main(argv=None) -> int:
     p.add_argument("--model", action="append", help="shipped model name, checkpoint or "
                                                     "exported .onnx (onnxruntime only; "
                                                     "repeatable; default: the shipped "
-                                                    "default model)")
+                                                    "default model); NAME@KEY=VALUE,...: "
+                                                    "with these inference settings")
     p.add_argument("--onnx-only", action="store_true", help="onnxruntime only, no torch")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--rounds", type=int, default=5)

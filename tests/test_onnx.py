@@ -196,6 +196,37 @@ def test_the_depth_refinement_and_the_albedo_gate_export_with_parity(tmp_path, l
     assert not np.allclose(got[:, 1], ref[:, 1], atol=1e-5)  # the gate dimmed albedo
 
 
+def test_bench_onnx_times_a_checkpoint_with_other_inference_settings(tmp_path):
+    """``bench/bench_onnx.py --model PATH@KEY=VALUE``: the checkpoint is exported with those
+    settings in place of its own (the weights as they are), so a setting's cost is timed
+    beside the model as shipped; settings on an exported file, or names that are not
+    inference settings, are refused before any work."""
+    import importlib.util
+    from pathlib import Path
+
+    from nlosnet.models import load_checkpoint
+
+    spec = importlib.util.spec_from_file_location("bench_onnx",
+                                                  REPO / "bench" / "bench_onnx.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    opts = {**TINY["physics"], "refine": 0.06}
+    model = _checkpoint(tmp_path / "r.pt", "physics", options=opts)
+    out = tmp_path / "out"
+    out.mkdir()
+    pt, onnx_path = bench._resolve(f"{tmp_path / 'r.pt'}@refine_band=0.5,views=2", out, 3)
+    assert pt.parent == out and onnx_path.exists() and onnx_path.parent == out
+    again = load_checkpoint(pt)
+    assert again.refiner.lct.band == 0.5 and again.views == 2
+    assert model.refiner.lct.band == 1.0  # the checkpoint itself is left as it was
+    torch.testing.assert_close(again.state_dict(), model.state_dict(), rtol=0, atol=0)
+    assert Path(f"{onnx_path}.json").exists()  # exported with its parity checked
+    with pytest.raises(SystemExit, match="checkpoint or a shipped name"):
+        bench._resolve(f"{onnx_path}@refine=0", out)
+    with pytest.raises(SystemExit, match="not an inference setting"):
+        bench._resolve(f"{tmp_path / 'r.pt'}@planes=4", out)
+
+
 def test_convolutions_get_whole_channel_blocks_and_the_same_function(tmp_path):
     """:func:`nlosnet.export._pad_conv_channels`: a convolution whose input channels are not
     a multiple of 8 reads its input padded with zero channels (one Pad for two readers),
