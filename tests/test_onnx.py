@@ -218,7 +218,7 @@ def test_bench_onnx_times_a_checkpoint_with_other_inference_settings(tmp_path):
     assert pt.parent == out and onnx_path.exists() and onnx_path.parent == out
     again = load_checkpoint(pt)
     assert again.refiner.lct.band == 0.5 and again.views == 2
-    assert model.refiner.lct.band == 1.0  # the checkpoint itself is left as it was
+    assert load_checkpoint(tmp_path / "r.pt").refiner.lct.band == 1.0  # left as it was
     torch.testing.assert_close(again.state_dict(), model.state_dict(), rtol=0, atol=0)
     assert Path(f"{onnx_path}.json").exists()  # exported with its parity checked
     with pytest.raises(SystemExit, match="checkpoint or a shipped name"):
