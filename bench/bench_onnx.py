@@ -48,13 +48,12 @@ def _resolve(spec: str, tmp: Path, index: int = 0):
     of its own (:func:`nlosnet.models.parse_model_spec`; the checkpoint rewritten into
     ``tmp`` and exported), so that a setting's cost is timed beside the model as shipped,
     e.g. ``physics_confocal32@refine_band=1`` against ``physics_confocal32``."""
-    import json
-
     import torch
 
     from nlosnet import zoo
     from nlosnet.export import export_onnx
     from nlosnet.models import parse_model_spec
+    from train.ship import config_with_options
 
     try:
         name, options = parse_model_spec(spec) if "@" in spec else (spec, {})
@@ -72,12 +71,15 @@ def _resolve(spec: str, tmp: Path, index: int = 0):
     else:
         pt = Path(name)
     stem = f"{index}_{pt.parent.name}_{pt.stem}"
-    if options:  # the checkpoint with these settings (the weights as they are)
+    if options:  # the checkpoint with these settings (the weights as they are), each
+        # checked as train.ship checks them
         ck = torch.load(pt, weights_only=True, map_location="cpu")
-        cfg = json.loads(ck["config"])
-        cfg["model"].setdefault("options", {}).update(options)
+        try:
+            config = config_with_options(ck, pt, **options)
+        except ValueError as e:
+            raise SystemExit(f"--model {spec}: {e}") from None
         pt = tmp / f"{stem}.pt"
-        torch.save({**ck, "config": json.dumps(cfg)}, pt)
+        torch.save({**ck, "config": config}, pt)
     onnx_path = tmp / f"{stem}.onnx"
     export_onnx(pt, onnx_path)
     return pt, onnx_path

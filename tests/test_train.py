@@ -1089,8 +1089,8 @@ def test_shipping_refuses_physics_settings_on_another_family_naming_them():
           "geometry": json.dumps({"n_points": 8})}
     with pytest.raises(ValueError, match=r"^refine, refine_band: physics-family options; "
                                          r"x.pt is a unet model"):
-        shipping._set_options(ck, "x.pt", refine_band=0.5, refine=0.04, views=None)
-    cfg = json.loads(shipping._set_options(ck, "x.pt", views=4, refine=None))
+        shipping.config_with_options(ck, "x.pt", refine_band=0.5, refine=0.04, views=None)
+    cfg = json.loads(shipping.config_with_options(ck, "x.pt", views=4, refine=None))
     assert cfg["model"]["options"] == {"views": 4}
 
 

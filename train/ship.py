@@ -40,7 +40,7 @@ _CHECKS = {"views": lambda v, n: check_views(v),
 assert set(_CHECKS) == set(INFERENCE_OPTIONS) and set(PHYSICS_ONLY) <= set(_CHECKS)
 
 
-def _set_options(ck: dict, source, **options) -> str:
+def config_with_options(ck: dict, source, **options) -> str:
     """The checkpoint's config (JSON) with the inference settings given (not None;
     :data:`nlosnet.models.INFERENCE_OPTIONS`) set in ``model.options``, each checked;
     ``source`` names the checkpoint in errors."""
@@ -77,7 +77,7 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
-    slim["config"] = _set_options(ck, run, **options)
+    slim["config"] = config_with_options(ck, run, **options)
     side = json.loads((run / "best.json").read_text())
     with open(run / "metrics.csv") as fh:
         curve = list(csv.DictReader(fh))
@@ -99,7 +99,7 @@ def reship(name: str, test_table: str | None = None, onnx: bool = False,
         raise FileNotFoundError(f"{pt}: no shipped model of that name (nlosnet/zoo)")
     ck = torch.load(pt, weights_only=True, map_location="cpu")
     slim = dict(ck)
-    slim["config"] = _set_options(ck, pt, **options)
+    slim["config"] = config_with_options(ck, pt, **options)
     card = json.loads(card_path.read_text())
     card["config"] = json.loads(slim["config"])
     if test_table is not None:
@@ -179,10 +179,7 @@ def main() -> int:
                          "its cost; physics family)")
     args = ap.parse_args()
     table = Path(args.test_table).read_text() if args.test_table else None
-    opts = dict(views=args.views, depth_window=args.depth_window,
-                albedo_in_mask=args.albedo_in_mask, refine=args.refine,
-                refine_lateral=args.refine_lateral, refine_fallback=args.refine_fallback,
-                refine_band=args.refine_band)
+    opts = {k: getattr(args, k) for k in INFERENCE_OPTIONS}  # one flag per setting
     if args.zoo:
         if args.name or args.reproduce:
             ap.error("--name and --reproduce are a run's: --zoo keeps the shipped model's")

@@ -222,7 +222,8 @@ class PeakRefine(nn.Module):
                        snr=snr, oversample=oversample, band=check_band(band))
         # (its depth planes go unused)
         n = g.n_points // self.lateral  # the blocks' profiles up to the points, per axis
-        self.register_buffer("upsample", bilinear_matrix(n, self.lateral), persistent=False)
+        self.register_buffer("upsample", bilinear_matrix(n, self.lateral)
+                             if self.lateral > 1 else None, persistent=False)
         self.k_bg = early_bins(g)
         self.max_slope, self.pitch = float(max_slope), g.wall_size / g.n_points
         self.near = float(near)
