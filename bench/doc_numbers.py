@@ -69,6 +69,12 @@ def collect() -> dict:
             nums[f"best_classical.{level}"] = best
             for k, v in classical[best].items():
                 nums[f"best_classical.{k}.{level}"] = v
+            # mask and albedo: the best classical method at each (as bench_models' second
+            # table), which need not be the most accurate in depth
+            for k in ("iou", "psnr_db"):
+                top = max(classical, key=lambda m: classical[m][k])
+                nums[f"best_classical.{k}.{level}"] = classical[top][k]
+                nums[f"best_classical.{k}.method.{level}"] = top
             nums[f"ratio.{level}"] = round(rows[zoo.DEFAULT]["rmse_mm"]
                                            / classical[best]["rmse_mm"], 3)
     return dict(sorted(nums.items()))
