@@ -156,6 +156,29 @@ def test_a_model_averaging_views_exports_with_parity(tmp_path, family, views):
                                atol=1e-4)  # views matter
 
 
+def test_the_views_and_refinement_export_without_shape_arithmetic(tmp_path):
+    """Every size but the batch is a constant of the graph: no Shape (nor the ops computing
+    from it, a few microseconds a node in onnxruntime) in a physics model with learned
+    features, views and the refinement; the batch still varies (1 and 3 captures, the same
+    maps)."""
+    from nlosnet.export import export_onnx
+
+    opts = {**TINY["physics"], "views": 4, "refine": 0.04, "refine_fallback": 0.05}
+    model = _checkpoint(tmp_path / "s.pt", "physics", options=opts)
+    export_onnx(tmp_path / "s.pt", tmp_path / "s.onnx")
+    ops = {n.op_type for n in onnx.load(str(tmp_path / "s.onnx")).graph.node}
+    assert not ops & {"Shape", "Size"}, sorted(ops)  # where shape arithmetic starts
+    x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(3)]))
+    sess = ort.InferenceSession(str(tmp_path / "s.onnx"), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        ref = model(x).numpy()
+    three = sess.run(None, {"transient": x.numpy()})
+    one = sess.run(None, {"transient": x[1:2].numpy()})
+    for i in range(3):
+        assert _rel_diff(ref[:, i], three[i]) <= PARITY, i
+        np.testing.assert_allclose(one[i], three[i][1:2], rtol=1e-5, atol=1e-5)
+
+
 def test_a_local_soft_argmax_exports_with_parity(tmp_path):
     """``depth_window``: the argmax and the window around it are in the graph."""
     model = _checkpoint(tmp_path / "w.pt", "physics",

@@ -38,7 +38,7 @@ def bin_sum(x: torch.Tensor, binning: int) -> torch.Tensor:
     stay counts)."""
     if binning == 1:
         return x
-    _, t, h, w = x.shape
+    t, h, w = (int(d) for d in x.shape[1:])  # Python ints: constants in an export
     return x.reshape(-1, t // binning, binning, h, w).sum(2)
 
 

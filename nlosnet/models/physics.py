@@ -61,6 +61,34 @@ def _binned_lct(g: CaptureGeometry, binning: int, planes: int, **kwargs):
     return LCT(scan, (g.z_min, g.z_max), z=plane_centres((g.z_min, g.z_max), planes), **kwargs)
 
 
+def _views_of_features(model, front: list[torch.Tensor], x: torch.Tensor,
+                       views: int) -> torch.Tensor:
+    """The maps of an LCT model's learned layers, ``(B, 3, H, W)``, averaged over ``views``
+    symmetries of the scan (:func:`~nlosnet.models.unet.symmetric_mean`).
+
+    ``front``: the per-point inputs before the encoding (the LCT profiles first, whose
+    ``K`` planes feed the evidence, then the brightness and any others); ``x``: the
+    normalised counts, encoded by ``model.encode``. The encoder is a convolution of extent
+    1 across the wall, so it commutes with the flips and swaps: the counts are encoded once
+    and the views turn the concatenated features (turning and encoding every input per
+    view cost about 4 % of the default's time in onnxruntime); the no-object rule reads
+    the whole capture, which no symmetry changes, so it applies once, to the mean. The same
+    maps as turning each input, to rounding (docs/model_history.md, "Views on shared
+    features").
+    """
+    if not model.encode.pointwise:
+        raise ValueError(f"encoder {model.encode.kind!r}: the LCT models' views need an "
+                         f"encoder of extent 1 across the wall")
+    k = model.head.depth_bins
+
+    def maps(feats: torch.Tensor) -> torch.Tensor:
+        raw = model.net(feats)
+        return model.head(add_evidence(raw, feats[:, :k], model.ev_log))
+
+    out = symmetric_mean(maps, [torch.cat([*front, model.encode(x)], 1)], views)
+    return no_object_without_counts(out, x)
+
+
 def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0, band=1.0):
     """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`,
     its LCT on means of ``lateral`` x ``lateral`` scan points keeping the share ``band`` of
@@ -83,8 +111,7 @@ def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0, band=1.0):
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
-    b = v.shape[0]
-    return v / v.flatten(1).abs().amax(1).clamp_min(1e-12).view(b, *([1] * (v.ndim - 1)))
+    return v / v.flatten(1).abs().amax(1).clamp_min(1e-12).view(-1, *([1] * (v.ndim - 1)))
 
 
 class TemporalFeatures(nn.Module):
@@ -104,7 +131,7 @@ class TemporalFeatures(nn.Module):
         self.mix = nn.Parameter(torch.randn(features, hidden) / hidden ** 0.5)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        t = x.shape[1]
+        t = int(x.shape[1])
         r = self.taps // 2
         xp = F.pad(x, (0, 0, 0, 0, r, self.taps - 1 - r))
         shifted = torch.stack([xp[:, j:j + t] for j in range(self.taps)], 1)  # (B, K, T, H, W)
@@ -225,25 +252,22 @@ class LCTNet(nn.Module):
         return self._learned(profile, bright, x, [])
 
     def _learned(self, profile, bright, x, extra: list) -> torch.Tensor:
-        maps = symmetric_mean(self._maps, [profile, bright, x, *extra],
-                              1 if self.training else self.views)
+        maps = _views_of_features(self, [profile, bright, *extra], x,
+                                  1 if self.training else self.views)
         if self.albedo_in_mask and not self.training:
             maps = torch.cat([maps[:, :1], maps[:, 1:2] * sigmoid(maps[:, 2:3]),
                               maps[:, 2:]], 1)
         return maps
 
-    def _maps(self, profile, bright, x, *extra) -> torch.Tensor:
-        raw = self.net(torch.cat([profile, bright, *extra, self.encode(x)], 1))
-        return no_object_without_counts(self.head(add_evidence(raw, profile, self.ev_log)), x)
-
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
-        b, t, h, w = tau.shape
+        h, w = (int(d) for d in tau.shape[2:])  # Python ints: constants in an export
         profile, bright, x = self._front(tau)
         extra = []
         if self.embed is not None:
             f = self.embed(bin_mean(x, self.sums_per_lct_bin))  # (B, F, T', H, W)
-            vol = self.lct(f.reshape(b * self.features, -1, h, w))
-            extra.append(_unit_max(vol.reshape(b, self.features, -1, h, w)).reshape(b, -1, h, w))
+            vol = self.lct(f.reshape(-1, int(f.shape[2]), h, w))
+            vol = vol.reshape(-1, self.features, int(vol.shape[1]), h, w)
+            extra.append(_unit_max(vol).reshape(-1, self.features * int(vol.shape[2]), h, w))
         maps = self._learned(profile, bright, x, extra)
         if self.refiner is None or self.training:
             return maps
@@ -317,10 +341,5 @@ class UnrolledLCT(nn.Module):
             x = x - (eta / self.lipschitz) * self.lct.A_adjoint(self.lct.A(x) - y)
             x = x + reg(x)
         profile, bright = point_profiles(x)
-        return symmetric_mean(self._maps, [profile, bright, x_log],
-                              1 if self.training else self.views)
-
-    def _maps(self, profile, bright, x_log) -> torch.Tensor:
-        raw = self.net(torch.cat([profile, bright, self.encode(x_log)], 1))
-        return no_object_without_counts(self.head(add_evidence(raw, profile, self.ev_log)),
-                                        x_log)
+        return _views_of_features(self, [profile, bright], x_log,
+                                  1 if self.training else self.views)

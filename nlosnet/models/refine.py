@@ -93,7 +93,7 @@ def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
         best cell is at either end of ``v`` or the parabola opens upwards, that cell's depth;
         where no cell of the window holds a positive value, ``depth`` itself.
     """
-    k = volume.shape[1]
+    k = int(volume.shape[1])  # a Python int: a constant in an export, no shape arithmetic
     if v.numel() != k or k < 3:
         raise ValueError(f"v: expected {k} >= 3 cells (the volume's), got {v.numel()}")
     if not window > 0:
@@ -151,7 +151,7 @@ def depth_slope(depth: torch.Tensor, pitch: float) -> torch.Tensor:
     (a pixel at the edge of a flat plane has a flat side), ``tan(a)`` on a plane tilted by
     ``a``."""
     def steep(dx: torch.Tensor, dim: int) -> torch.Tensor:  # (W - 1) diffs -> (W) pixels
-        first, last = dx.narrow(dim, 0, 1), dx.narrow(dim, dx.shape[dim] - 1, 1)
+        first, last = dx.narrow(dim, 0, 1), dx.narrow(dim, int(dx.shape[dim]) - 1, 1)
         before, after = torch.cat([first, dx], dim), torch.cat([dx, last], dim)
         return torch.minimum(before.abs(), after.abs())
 

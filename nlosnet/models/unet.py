@@ -206,10 +206,25 @@ def symmetric_mean(fn, inputs: list[torch.Tensor], views: int) -> torch.Tensor:
     if h != w:
         raise ValueError(f"views = {views}: needs a square scan, got {h} x {w} points")
     syms = SYMMETRIES[:views]
-    b = inputs[0].shape[0]
-    out = fn(*[torch.cat([apply_symmetry(t, *s) for s in syms]) for t in inputs])
-    return torch.stack([undo_symmetry(out[i * b:(i + 1) * b], *s)
-                        for i, s in enumerate(syms)]).mean(0)
+    out = fn(*[torch.cat([_turned(t, *s) for s in syms]) for t in inputs])
+    # the views along a leading axis of a constant shape (the batch as -1): no shape
+    # arithmetic in an export
+    out = out.reshape(views, -1, *(int(d) for d in out.shape[1:]))
+    return torch.stack([_turned(out[i], *s, undo=True) for i, s in enumerate(syms)]).mean(0)
+
+
+def _turned(t: torch.Tensor, dims=(), swap: bool = False, undo: bool = False) -> torch.Tensor:
+    """:func:`apply_symmetry` (or with ``undo`` :func:`undo_symmetry`) with each flip a
+    product with the exchange matrix: the same values for finite input, and in onnxruntime
+    a MatMul runs a flip of the views' features in about half the time of the Slice with
+    negative steps that ``torch.flip`` exports to."""
+    if undo and swap:
+        t = t.transpose(-2, -1)
+    if -2 in dims:  # Python ints: the exchange matrices are constants in an export
+        t = torch.eye(int(t.shape[-2]), dtype=t.dtype, device=t.device).flip(0) @ t
+    if -1 in dims:
+        t = t @ torch.eye(int(t.shape[-1]), dtype=t.dtype, device=t.device).flip(0)
+    return t.transpose(-2, -1) if swap and not undo else t
 
 
 def point_profiles(vol: torch.Tensor, floor: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
@@ -245,7 +260,7 @@ def no_object_without_counts(maps: torch.Tensor, x: torch.Tensor,
     return above its background shows no object, whatever the network would make of an
     input it never saw in training. Other items are returned unchanged."""
     empty = (x.amax(tuple(range(1, x.dim()))) <= 0).view(-1, 1, 1)  # no copy of a view
-    fg = torch.where(empty, torch.full_like(maps[:, 2], logit), maps[:, 2])
+    fg = torch.where(empty, maps.new_tensor(logit), maps[:, 2])  # a scalar, broadcast
     return torch.cat([maps[:, :2], fg.unsqueeze(1)], 1)
 
 
@@ -299,6 +314,13 @@ class TemporalEncoder(nn.Module):
         for k, st, pad in ((7, 2, 3), (5, 2, 2), (5, 4, 2)):
             t_out = (t_out + 2 * pad - k) // st + 1
         self.mix = nn.Sequential(nn.Conv2d(2 * w * t_out, out, 1), nn.SiLU())
+
+    @property
+    def pointwise(self) -> bool:
+        """True when each scan point's features depend on its own profile only (every kind
+        but ``"spatial"``): the encoder then commutes with the scan's flips and swaps, and
+        :func:`symmetric_mean`'s views may share one encoding."""
+        return self.kind != "spatial"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.kind != "conv":
