@@ -85,6 +85,13 @@ def normalisation(model) -> dict:
     k_bg = int(getattr(model, "k_bg", 0))
     fb = int(getattr(model, "front_binning", 1))
     steps = [f"counts summed over each {fb} consecutive bins"] if fb > 1 else []
+    s = int(getattr(model, "subscans", 1))
+    if s > 1:
+        n = model.net_geometry.n_points
+        steps.append(f"the {n * s}x{n * s} scan split into {s * s} interleaved {n}x{n} "
+                     f"sub-scans (one point in {s} along both axes from each offset), run "
+                     f"as one batch, their maps interleaved back, the depth refined on the "
+                     f"dense scan")
     if k_bg:
         steps.append(f"per-point background: mean of the first {k_bg} bins subtracted")
     steps.append("learned layers: log1p(counts / mean count per bin of the capture)")

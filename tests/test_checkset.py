@@ -115,14 +115,13 @@ def test_the_check_set_renders_to_a_dataset_with_its_stated_depths(tmp_path):
 # 0.40-1.00 m; docs/model_card.md). The 32 x 32 models, whose depth is refined at the LCT's
 # peak (refine: 0.04; docs/concepts.md), are held to the aim itself: +-2 mm and at most 1 mm
 # over the LCT (they have -2.0, -0.2, +0.1, +0.1, +0.1 mm, RMSE 0.2-2.1 mm against the
-# LCT's 2.5). The 64 x 64 model, refined as well and rendered at 64 x 64, is held to what it
-# has, a regression guard: its second stage, chosen on validation, misses the bias aim on
-# the near plane (+3.1, +0.9, -0.1, -0.1, 0.0 mm refined on 2 x 2 means as shipped; +2.5,
-# +0.7, +0.1, +0.2, +0.2 refined at every point; the first stage +1.9 on it, unrefined +6.3)
-# and errs on that plane's edges (RMSE up to 21.7 mm over the LCT's, 20.9 at every point;
-# elsewhere 0.3-7.3 mm against 2.5).
+# LCT's 2.5). The 64 x 64 model (the default on four interleaved sub-scans, refined once
+# at 64 x 64 on 2 x 2 means), rendered at 64 x 64, is held to what it has, a regression
+# guard: -2.0 (-1.997), -0.4, -0.3, +0.1, +0.1 mm, and RMSE up to 1.6 mm over the LCT's on
+# the 0.55 m plate, whose four corner pixels are 4-6 cm deep (the trained 64 x 64 model it
+# replaced had +2.1 mm on the near plane and 21.3 mm over the LCT's there).
 PLANE_BOUNDS = {"physics_confocal32": (2.0, 1.0), "physics_confocal32_broad": (2.0, 1.0),
-                "physics_confocal64": (3.5, 22.5)}
+                "physics_confocal64": (2.1, 1.7)}
 PLANES = ("plane_0.40", "plane_0.55", "plane_0.70", "plane_0.85", "plane_1.00")
 
 

@@ -179,6 +179,35 @@ def test_the_views_and_refinement_export_without_shape_arithmetic(tmp_path):
         np.testing.assert_allclose(one[i], three[i][1:2], rtol=1e-5, atol=1e-5)
 
 
+def test_a_model_served_on_interleaved_sub_scans_exports_with_parity(tmp_path):
+    """``subscans = 2``: the graph takes the scan of twice the trained points per side
+    (its sidecar's geometry), splits it, runs the learned layers on the four sub-scans,
+    interleaves their maps and refines the depth on the dense scan, with no shape
+    arithmetic; onnxruntime matches torch."""
+    from nlosnet.export import export_onnx
+    from nlosnet.infer import OnnxModel
+
+    opts = {**TINY["physics"], "views": 4, "refine": 0.04, "refine_lateral": 2,
+            "subscans": 2}
+    model = _checkpoint(tmp_path / "d.pt", "physics", options=opts)
+    assert model.geometry.n_points == 2 * GEOM.n_points
+    export_onnx(tmp_path / "d.pt", tmp_path / "d.onnx")
+    ops = {n.op_type for n in onnx.load(str(tmp_path / "d.onnx")).graph.node}
+    assert not ops & {"Shape", "Size"}, sorted(ops)
+    served = OnnxModel(tmp_path / "d.onnx")
+    assert served.geometry == model.geometry
+    assert any("4 interleaved 8x8 sub-scans" in step
+               for step in served.sidecar["normalisation"]["inside_graph"])
+    x = torch.from_numpy(np.stack([_capture(factor=2, seed=s).transient for s in range(2)]))
+    assert x.shape[-1] == 2 * GEOM.n_points
+    with torch.no_grad():
+        ref = model(x).numpy()
+    got = served.run(x.numpy())
+    for i, out in enumerate(("albedo", "mask_logit"), 1):
+        assert _rel_diff(ref[:, i], got[out]) <= PARITY, out
+    _assert_depth_parity(ref[:, 0], got["depth"], 0.04)
+
+
 def test_a_local_soft_argmax_exports_with_parity(tmp_path):
     """``depth_window``: the argmax and the window around it are in the graph."""
     model = _checkpoint(tmp_path / "w.pt", "physics",

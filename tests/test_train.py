@@ -1071,6 +1071,22 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
     assert banded.refiner.lct.band == 0.5 and banded.refiner.fallback == 0.1
     with pytest.raises(ValueError, match="refine_band"):
         shipping.reship("tiny", refine_band=0.0)
+    # the same weights under another name, serving scans of twice the points per side
+    # (refine_lateral then counts the dense scan's points); the source left as it was
+    source = (tmp_path / "zoo" / "tiny.json").read_text()
+    dense = load_checkpoint(shipping.reship("tiny", as_name="tiny2", subscans=2))
+    assert dense.geometry.n_points == 2 * n and dense.net_geometry == ref.geometry
+    assert dense.refiner.lct.hw == (n, n)  # 2 x 2 means of the 2n x 2n scan
+    torch.testing.assert_close(dense.state_dict(), ref.state_dict(), rtol=0, atol=0)
+    card2 = json.loads((tmp_path / "zoo" / "tiny2.json").read_text())
+    assert card2["served_from"] == "tiny" and card2["geometry"]["n_points"] == 2 * n
+    assert card2["name"] == "tiny2" and "--zoo tiny --as tiny2" in card2["reproduce"]
+    assert (tmp_path / "zoo" / "tiny.json").read_text() == source
+    with pytest.raises(ValueError, match="subscans"):
+        shipping.reship("tiny", as_name="tiny3", subscans=0)
+    with pytest.raises(FileExistsError, match="--overwrite"):  # another shipped model
+        shipping.reship("tiny", as_name="tiny2", subscans=2)
+    shipping.reship("tiny", as_name="tiny2", subscans=2, overwrite=True)
     with pytest.raises(ValueError, match="not inference settings"):
         shipping.reship("tiny", refine_window=0.04)
     with pytest.raises(FileNotFoundError, match="no shipped model"):

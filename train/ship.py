@@ -7,7 +7,8 @@ reproduce it). :func:`nlosnet.zoo.load` reads them back. With ``--onnx`` (the de
 ships this way) it also exports ``NAME.onnx`` + ``NAME.onnx.json``
 (:func:`nlosnet.export.export_onnx`), which ``nlosnet infer`` and the demo run without torch.
 ``python -m train.ship --zoo NAME --refine 0.04 --onnx`` ships a shipped model again with
-other inference settings (:func:`reship`).
+other inference settings (:func:`reship`), ``--as OTHER`` under another name (the same
+weights served another way, e.g. ``--subscans 2`` for scans of twice its points per side).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import torch
 
 from nlosnet.models import INFERENCE_OPTIONS
 from nlosnet.models.refine import check_band, check_fallback, check_lateral, check_refine
+from nlosnet.models.subscans import check_subscans
 from nlosnet.models.unet import VIEWS, check_views, check_window
 from train.loop import _atomic_bytes, save_torch
 
@@ -29,14 +31,16 @@ ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 
 # the inference settings of the physics family only, and how each is checked (the names are
 # nlosnet.models.INFERENCE_OPTIONS; n: the scan's points per side)
-PHYSICS_ONLY = ("albedo_in_mask", "refine", "refine_lateral", "refine_fallback", "refine_band")
+PHYSICS_ONLY = ("albedo_in_mask", "refine", "refine_lateral", "refine_fallback", "refine_band",
+                "subscans")
 _CHECKS = {"views": lambda v, n: check_views(v),
            "depth_window": lambda v, n: check_window(v, 1),  # the build checks slabs
            "albedo_in_mask": lambda v, n: bool(v),
            "refine": lambda v, n: check_refine(v),
            "refine_lateral": check_lateral,
            "refine_fallback": lambda v, n: check_fallback(v),
-           "refine_band": lambda v, n: check_band(v)}
+           "refine_band": lambda v, n: check_band(v),
+           "subscans": lambda v, n: check_subscans(v)}
 assert set(_CHECKS) == set(INFERENCE_OPTIONS) and set(PHYSICS_ONLY) <= set(_CHECKS)
 
 
@@ -54,7 +58,10 @@ def config_with_options(ck: dict, source, **options) -> str:
     if physics and cfg["model"]["family"] != "physics":
         raise ValueError(f"{', '.join(physics)}: physics-family options; {source} is a "
                          f"{cfg['model']['family']} model")
-    n_points = json.loads(ck["geometry"])["n_points"]
+    # the served scan's points (refine_lateral counts them): the trained scan's, times the
+    # sub-scans per axis
+    n_points = json.loads(ck["geometry"])["n_points"] * check_subscans(
+        given.get("subscans", opts.get("subscans", 1)))
     for key, value in given.items():
         opts[key] = _CHECKS[key](value, n_points)
     return json.dumps(cfg)
@@ -89,14 +96,21 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
 
 
 def reship(name: str, test_table: str | None = None, onnx: bool = False,
-           **options) -> Path:
+           as_name: str | None = None, overwrite: bool = False, **options) -> Path:
     """A shipped model shipped again with other inference settings (``options``, as
-    :func:`ship`): its weights, training record, curve and recipe unchanged, its config's
-    options and (when given) its test table replaced. For settings chosen after the run's
-    folder is gone (runs are regenerated, not kept)."""
+    :func:`ship`, and ``subscans``: scans of that many times its points per side served as
+    interleaved sub-scans): its weights, training record, curve and recipe unchanged, its
+    config's options and (when given) its test table replaced. For settings chosen after the
+    run's folder is gone (runs are regenerated, not kept). ``as_name``: shipped under that
+    name instead (the card's ``served_from`` names the source, its ``geometry`` is the one
+    served, its recipe gains the command), the source left as it is; a shipped model of
+    that name is replaced only with ``overwrite``."""
     pt, card_path = ZOO / f"{name}.pt", ZOO / f"{name}.json"
     if not pt.exists() or not card_path.exists():
         raise FileNotFoundError(f"{pt}: no shipped model of that name (nlosnet/zoo)")
+    if as_name and as_name != name and (ZOO / f"{as_name}.pt").exists() and not overwrite:
+        raise FileExistsError(f"{ZOO / as_name}.pt: a shipped model of that name exists; "
+                              f"--overwrite replaces it")
     ck = torch.load(pt, weights_only=True, map_location="cpu")
     slim = dict(ck)
     slim["config"] = config_with_options(ck, pt, **options)
@@ -104,6 +118,17 @@ def reship(name: str, test_table: str | None = None, onnx: bool = False,
     card["config"] = json.loads(slim["config"])
     if test_table is not None:
         card["test_table"] = test_table
+    if as_name and as_name != name:
+        from nlosnet.models import model_from_checkpoint
+
+        given = " ".join([f"--{k.replace('_', '-')} {v}" for k, v in options.items()
+                          if v is not None] + ["--onnx"] * onnx + ["--test-table TABLE.md"] *
+                         (test_table is not None) + ["--overwrite"] * overwrite)
+        card.update(name=as_name, served_from=name,
+                    geometry=model_from_checkpoint(slim).geometry.to_dict(),
+                    reproduce=f"{card.get('reproduce', '')}\npython -m train.ship --zoo "
+                              f"{name} --as {as_name} {given}".strip())
+        name = as_name
     return _write(name, slim, card, onnx)
 
 
@@ -149,6 +174,10 @@ def main() -> int:
     src.add_argument("--zoo", metavar="NAME", help="ship the shipped model NAME again with "
                      "the inference settings given (its run's folder need not exist)")
     ap.add_argument("--name", help="the shipped name (required with RUN)")
+    ap.add_argument("--as", dest="as_name", metavar="OTHER",
+                    help="with --zoo: ship it under the name OTHER, the source unchanged")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="with --as: replace a shipped model of the name OTHER")
     ap.add_argument("--reproduce", help="the commands that made the run (required with RUN)")
     ap.add_argument("--test-table", help="a file with the held-out table to embed")
     ap.add_argument("--onnx", action="store_true", help="also export NAME.onnx (+ .json)")
@@ -173,6 +202,10 @@ def main() -> int:
                     help="search a pixel's whole LCT profile where the refinement's window "
                          "holds less than A of its strongest return (model.options."
                          "refine_fallback; 0: never; physics family)")
+    ap.add_argument("--subscans", type=int, metavar="S",
+                    help="serve a scan of S times the trained points per side as S x S "
+                         "interleaved sub-scans in one run, refined once on the dense scan "
+                         "(model.options.subscans; 1: off; physics family)")
     ap.add_argument("--refine-band", type=float, metavar="B",
                     help="keep the share B of that LCT's frequencies along its squared-"
                          "distance axis (model.options.refine_band; 1: all; about B times "
@@ -183,8 +216,12 @@ def main() -> int:
     if args.zoo:
         if args.name or args.reproduce:
             ap.error("--name and --reproduce are a run's: --zoo keeps the shipped model's")
-        print(reship(args.zoo, table, onnx=args.onnx, **opts))
+        print(reship(args.zoo, table, onnx=args.onnx, as_name=args.as_name,
+                     overwrite=args.overwrite, **opts))
         return 0
+    if args.as_name or args.overwrite:
+        ap.error("--as and --overwrite are for a shipped model shipped again (--zoo); RUN "
+                 "takes --name")
     if not args.name or not args.reproduce:
         ap.error("RUN needs --name and --reproduce")
     print(ship(args.run, args.name, args.reproduce, table, onnx=args.onnx, **opts))

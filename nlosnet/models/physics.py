@@ -172,8 +172,13 @@ class LCTNet(nn.Module):
     quarter of the cost at ``r = 2``); ``refine_fallback = a``: a pixel whose window holds
     less than ``a`` of its profile's strongest return takes the peak of the whole profile
     (:func:`~nlosnet.models.refine.local_peak_depth`); ``refine_band = b``: that LCT keeps the
-    share ``b`` of its frequencies along v (about ``b`` times its cost). Inference settings,
-    like ``views``:
+    share ``b`` of its frequencies along v (about ``b`` times its cost); ``subscans = s``: the
+    model serves a scan of ``s`` times its points per side, as ``s^2`` interleaved sub-scans
+    of its own (one batch of the learned layers, their maps interleaved back:
+    :mod:`~nlosnet.models.subscans`), and the refinement runs once, on the dense scan and the
+    interleaved depth (``refine_lateral`` counts the dense scan's points); :attr:`geometry`
+    is then the dense scan's, :attr:`net_geometry` the trained one (docs/concepts.md, "Dense
+    scans"). Inference settings, like ``views``:
     training never sees them (:meth:`forward_prepared` does not refine: it has no full-resolution
     transient).
     """
@@ -186,10 +191,18 @@ class LCTNet(nn.Module):
                  counts_binning: int = 1, residual: bool = False, views: int = 1,
                  depth_window: int = 0, albedo_in_mask: bool = False, refine: float = 0.0,
                  refine_lateral: int = 1, refine_fallback: float = 0.0,
-                 refine_band: float = 1.0):
+                 refine_band: float = 1.0, subscans: int = 1):
         super().__init__()
-        self.geometry, self.features = geometry, int(features)
-        self.refiner = _refiner(geometry, refine, refine_lateral, refine_fallback, refine_band)
+        import dataclasses
+
+        from nlosnet.models.subscans import check_subscans
+
+        self.subscans = check_subscans(subscans)
+        self.net_geometry, self.features = geometry, int(features)
+        self.geometry = dataclasses.replace(geometry, n_points=geometry.n_points *
+                                            self.subscans) if self.subscans > 1 else geometry
+        self.refiner = _refiner(self.geometry, refine, refine_lateral, refine_fallback,
+                                refine_band)
         self.albedo_in_mask = bool(albedo_in_mask)
         self.views = check_views(views)
         self.binning = int(time_binning)
@@ -260,18 +273,31 @@ class LCTNet(nn.Module):
         return maps
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
-        h, w = (int(d) for d in tau.shape[2:])  # Python ints: constants in an export
-        profile, bright, x = self._front(tau)
+        dense, s = tau, (1 if self.training else self.subscans)
+        tau_b = bin_sum(tau, self.front_binning)  # what the learned layers see
+        if s > 1:  # split after the sums: a quarter of the data moved at counts_binning 4
+            from nlosnet.models.subscans import interleave_subscans, split_subscans
+
+            tau_b = split_subscans(tau_b, s)
+        maps = self._maps(tau_b)
+        if s > 1:
+            maps = interleave_subscans(maps, s)
+        if self.refiner is None or self.training:
+            return maps
+        return torch.cat([self.refiner(maps[:, :1], dense), maps[:, 1:]], 1)
+
+    def _maps(self, tau_b: torch.Tensor) -> torch.Tensor:
+        """The unrefined maps ``(B, 3, H, W)`` of a scan of the trained geometry, summed over
+        ``counts_binning`` bins."""
+        h, w = (int(d) for d in tau_b.shape[2:])  # Python ints: constants in an export
+        profile, bright, x = self._front_binned(tau_b)
         extra = []
         if self.embed is not None:
             f = self.embed(bin_mean(x, self.sums_per_lct_bin))  # (B, F, T', H, W)
             vol = self.lct(f.reshape(-1, int(f.shape[2]), h, w))
             vol = vol.reshape(-1, self.features, int(vol.shape[1]), h, w)
             extra.append(_unit_max(vol).reshape(-1, self.features * int(vol.shape[2]), h, w))
-        maps = self._learned(profile, bright, x, extra)
-        if self.refiner is None or self.training:
-            return maps
-        return torch.cat([self.refiner(maps[:, :1], tau), maps[:, 1:]], 1)
+        return self._learned(profile, bright, x, extra)
 
 
 class UnrolledLCT(nn.Module):

@@ -247,7 +247,7 @@ class PeakRefine(nn.Module):
         # bilinear as two matrix products on the cells-last layout that local_peak_depth
         # reads (in onnxruntime faster than Resize, and no transpose of the full profile)
         up = self.upsample.to(vol.dtype)  # (H, h), the same along both axes
-        (big, n), m = up.shape, vol.shape[1]
+        (big, n), m = (int(d) for d in up.shape), int(vol.shape[1])  # constants in an export
         cl = up @ vol.permute(0, 2, 3, 1).reshape(-1, n, m)  # along W: (B h, W, M)
         cl = up @ cl.reshape(-1, n, big * m)  # along H: (B, H, W M)
         return cl.reshape(-1, big, big, m).permute(0, 3, 1, 2)  # a view, (B, M, H, W)

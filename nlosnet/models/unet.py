@@ -206,11 +206,22 @@ def symmetric_mean(fn, inputs: list[torch.Tensor], views: int) -> torch.Tensor:
     if h != w:
         raise ValueError(f"views = {views}: needs a square scan, got {h} x {w} points")
     syms = SYMMETRIES[:views]
-    out = fn(*[torch.cat([_turned(t, *s) for s in syms]) for t in inputs])
+    out = fn(*[_all_turned(t, syms) for t in inputs])
     # the views along a leading axis of a constant shape (the batch as -1): no shape
     # arithmetic in an export
     out = out.reshape(views, -1, *(int(d) for d in out.shape[1:]))
     return torch.stack([_turned(out[i], *s, undo=True) for i, s in enumerate(syms)]).mean(0)
+
+
+def _all_turned(t: torch.Tensor, syms) -> torch.Tensor:
+    """``torch.cat([apply_symmetry(t, *s) for s in syms])``, the swap transposed once: a flip
+    then a swap is the swap then the flip of the other axis, so every swapped view is a flip
+    of one transposed copy (in onnxruntime each transpose of the default's features costs
+    as much as its two flips; the same values)."""
+    swapped = t.transpose(-2, -1) if any(swap for _, swap in syms) else None
+    other = {-2: -1, -1: -2}
+    return torch.cat([_turned(swapped, tuple(other[d] for d in dims)) if swap else
+                      _turned(t, dims) for dims, swap in syms])
 
 
 def _turned(t: torch.Tensor, dims=(), swap: bool = False, undo: bool = False) -> torch.Tensor:
