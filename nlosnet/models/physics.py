@@ -246,12 +246,10 @@ class LCTNet(nn.Module):
             raise ValueError("prepare: needs features = 0 (learned features feed the LCT)")
         return torch.cat(self._front_binned(tau_b), 1)
 
-    def _front(self, tau: torch.Tensor):
-        """``(profile, bright, x)``: the LCT profiles and log brightness of the background-
-        subtracted, mean-scaled transient, and its log-compressed counts."""
-        return self._front_binned(bin_sum(tau, self.front_binning))
-
     def _front_binned(self, tau_b: torch.Tensor):
+        """``(profile, bright, x)`` of a transient summed over ``counts_binning`` bins: the
+        LCT profiles and log brightness of the background-subtracted, mean-scaled
+        transient, and its log-compressed counts."""
         fb = self.front_binning  # the background needs 8 bins' worth of early sums
         tau_b = subtract_background(tau_b, self.k_bg // fb, min_bins=-(-8 // fb))
         x, lin = lct_inputs(tau_b, self.sums_per_lct_bin)
