@@ -114,9 +114,10 @@ def test_the_check_set_renders_to_a_dataset_with_its_stated_depths(tmp_path):
 # set's fronto-parallel planes, and its RMSE over the LCT's on the same render (noise-free,
 # 0.40-1.00 m; docs/model_card.md). The 32 x 32 models, whose depth is refined at the LCT's
 # peak (refine: 0.04; docs/concepts.md), are held to the aim itself: +-2 mm and at most 1 mm
-# over the LCT (they have -2.0, -0.2, +0.1, +0.1, +0.1 mm, RMSE 0.2-2.1 mm against the
-# LCT's 2.5). The 64 x 64 model (the default on four interleaved sub-scans, refined once
-# at 64 x 64 on 2 x 2 means), rendered at 64 x 64, is held to what it has, a regression
+# over the LCT (the default has -1.7, -0.6, -0.1, +0.1, +0.2 mm, the broad model -1.9,
+# -0.6, -0.1, +0.1, +0.1, RMSE 0.3-1.9 mm against the LCT's 2.5). The 64 x 64 model (the
+# default's weights on four interleaved sub-scans, refined once at 64 x 64 on 2 x 2 means,
+# 40 % of the band), rendered at 64 x 64, is held to what it has, a regression
 # guard: -2.0 (-1.997), -0.4, -0.3, +0.1, +0.1 mm, and RMSE up to 1.6 mm over the LCT's on
 # the 0.55 m plate, whose four corner pixels are 4-6 cm deep (the trained 64 x 64 model it
 # replaced had +2.1 mm on the near plane and 21.3 mm over the LCT's there).
