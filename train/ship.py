@@ -108,7 +108,8 @@ def reship(name: str, test_table: str | None = None, onnx: bool = False,
     pt, card_path = ZOO / f"{name}.pt", ZOO / f"{name}.json"
     if not pt.exists() or not card_path.exists():
         raise FileNotFoundError(f"{pt}: no shipped model of that name (nlosnet/zoo)")
-    if as_name and as_name != name and (ZOO / f"{as_name}.pt").exists() and not overwrite:
+    renamed = bool(as_name) and as_name != name
+    if renamed and (ZOO / f"{as_name}.pt").exists() and not overwrite:
         raise FileExistsError(f"{ZOO / as_name}.pt: a shipped model of that name exists; "
                               f"--overwrite replaces it")
     ck = torch.load(pt, weights_only=True, map_location="cpu")
@@ -118,7 +119,7 @@ def reship(name: str, test_table: str | None = None, onnx: bool = False,
     card["config"] = json.loads(slim["config"])
     if test_table is not None:
         card["test_table"] = test_table
-    if as_name and as_name != name:
+    if renamed:
         from nlosnet.models import model_from_checkpoint
 
         given = " ".join([f"--{k.replace('_', '-')} {v}" for k, v in options.items()

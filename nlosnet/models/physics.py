@@ -23,6 +23,8 @@ added to the plane logits with a learned gain, :func:`~nlosnet.models.unet.add_e
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -35,6 +37,7 @@ from nlosnet.models.normalise import (
     lct_inputs,
     subtract_background,
 )
+from nlosnet.models.subscans import check_subscans, interleave_subscans, split_subscans
 from nlosnet.models.unet import (
     MapsHead,
     TemporalEncoder,
@@ -193,10 +196,6 @@ class LCTNet(nn.Module):
                  refine_lateral: int = 1, refine_fallback: float = 0.0,
                  refine_band: float = 1.0, subscans: int = 1):
         super().__init__()
-        import dataclasses
-
-        from nlosnet.models.subscans import check_subscans
-
         self.subscans = check_subscans(subscans)
         self.net_geometry, self.features = geometry, int(features)
         self.geometry = dataclasses.replace(geometry, n_points=geometry.n_points *
@@ -274,8 +273,6 @@ class LCTNet(nn.Module):
         dense, s = tau, (1 if self.training else self.subscans)
         tau_b = bin_sum(tau, self.front_binning)  # what the learned layers see
         if s > 1:  # split after the sums: a quarter of the data moved at counts_binning 4
-            from nlosnet.models.subscans import interleave_subscans, split_subscans
-
             tau_b = split_subscans(tau_b, s)
         maps = self._maps(tau_b)
         if s > 1:
