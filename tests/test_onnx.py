@@ -224,15 +224,16 @@ def test_a_local_soft_argmax_exports_with_parity(tmp_path):
 def test_the_depth_refinement_and_the_albedo_gate_export_with_parity(tmp_path, lateral):
     """``refine`` (a second LCT, the peak search: rounding, gathers, an argmax; with
     ``refine_lateral = 2`` on 2 x 2 means, interpolated back bilinearly, the whole profile
-    searched below half its strongest return, ``refine_fallback``, and its LCT on half its
-    frequencies along v, ``refine_band``) and
+    searched below half its strongest return, ``refine_fallback``, its LCT on half its
+    frequencies along v, ``refine_band``, and a lone return past the window's end taken,
+    ``refine_climb``) and
     ``albedo_in_mask`` (the mask's probability, written with ``nlosnet.models.unet.sigmoid``:
     with ``torch.sigmoid``, onnxruntime's own kernel, the shipped default gated this way
     was 1.2e-4 of the albedo's range off, past the limit) are in the graph, to float32
     rounding."""
     opts = {**TINY["physics"], "refine": 0.06, "albedo_in_mask": True,
             "refine_lateral": lateral, "refine_fallback": 0.5 * (lateral - 1),
-            "refine_band": 1.0 - 0.5 * (lateral - 1)}
+            "refine_band": 1.0 - 0.5 * (lateral - 1), "refine_climb": 0.3 * (lateral - 1)}
     model = _checkpoint(tmp_path / "r.pt", "physics", options=opts)
     x = torch.from_numpy(np.stack([_capture(seed=s).transient for s in range(3)]))
     _export_with_parity(tmp_path / "r.pt", model, x)

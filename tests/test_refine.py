@@ -58,6 +58,34 @@ def test_the_peak_is_found_between_cells_within_the_window_only(dtype, tol):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_climb_takes_a_lone_return_past_the_window_end_and_nothing_else(dtype):
+    """``climb``: a start 5 cm deep of a lone peak (an object's edge pixel, its depth pulled
+    towards the empty background) or 6 cm shallow of one, its window on that peak's flank,
+    comes to the peak, with and without a faint ripple elsewhere; a second return past the
+    window's other end above the share (a back plane behind the edge of a near plate), a
+    window holding a peak of its own, or the strongest return on the other side keep the
+    plain search's answer; ``climb = 0`` is the plain search."""
+    v = torch.linspace(0.09, 1.44, 400, dtype=torch.float64)
+    w = [0.01]
+    prof = _profile(v, [[0.55], [0.80], [0.55, 0.95], [0.55, 0.95], [0.55, 0.65], [0.55, 0.75]],
+                    [w, w, w * 2, w * 2, w * 2, w * 2],
+                    [[1.0], [1.0], [1.0, 0.2], [1.0, 0.05], [1.0, 0.3], [0.5, 1.0]], dtype)
+    start = torch.tensor([0.60, 0.74, 0.60, 0.60, 0.61, 0.60],
+                         dtype=dtype).view(1, 1, 1, -1)
+    plain = local_peak_depth(start, prof, v, 0.04)[0, 0, 0]
+    got = local_peak_depth(start, prof, v, 0.04, climb=0.1)[0, 0, 0]
+    assert torch.equal(local_peak_depth(start, prof, v, 0.04, climb=0.0)[0, 0, 0], plain)
+    for i, truth in ((0, 0.55), (1, 0.80), (3, 0.55)):  # lone returns (a 5 % ripple at 3)
+        assert abs(float(got[i]) - truth) < 5e-4 and abs(float(plain[i]) - truth) > 5e-3, i
+    assert float(got[2]) == float(plain[2])  # a 20 % return past the other end: no climb
+    assert float(got[4]) == float(plain[4])  # the window holds the 0.65 m peak
+    assert abs(float(got[4]) - 0.65) < 5e-4
+    assert float(got[5]) == float(plain[5])  # the strongest return lies the other way
+    assert abs(float(local_peak_depth(start, prof, v, 0.04, climb=0.25)[0, 0, 0, 2])
+               - 0.55) < 5e-4  # under a larger share it climbs
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_a_depth_hedged_between_two_surfaces_falls_back_to_the_strongest(dtype):
     """``fallback``: a depth between a near plate (0.50 m) and a dimmer plane behind it
     (0.95 m), where neither answers within the window, moves to the strongest return; a
@@ -188,6 +216,14 @@ def test_refine_is_an_eval_only_option_of_the_physics_model():
     assert falls.refiner.fallback == 0.1 and refined.refiner.fallback == 0.0
     with torch.no_grad():
         torch.testing.assert_close(falls(tau)[:, 1:], a[:, 1:], rtol=0, atol=0)
+    for bad in (-0.1, 1.0, True, "0.3"):
+        with pytest.raises(ValueError, match="refine_climb"):
+            build_model("physics", g, refine=0.04, refine_climb=bad, **opts)
+    climbs = build_model("physics", g, refine=0.04, refine_climb=0.3, **opts).eval()
+    climbs.load_state_dict(plain.state_dict())
+    assert climbs.refiner.climb == 0.3 and refined.refiner.climb == 0.0
+    with torch.no_grad():
+        torch.testing.assert_close(climbs(tau)[:, 1:], a[:, 1:], rtol=0, atol=0)
     for bad in (0, 1.5, True, "0.5"):
         with pytest.raises(ValueError, match="refine_band"):
             build_model("physics", g, refine=0.04, refine_band=bad, **opts)

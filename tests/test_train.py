@@ -1067,6 +1067,10 @@ def test_ship_can_set_the_views_of_the_shipped_model(data, tmp_path, monkeypatch
     assert falls.refiner.fallback == 0.1 and falls.refiner.lateral == 2  # the rest kept
     with pytest.raises(ValueError, match="refine_fallback"):
         shipping.reship("tiny", refine_fallback=1.0)
+    climbs = load_checkpoint(shipping.reship("tiny", refine_climb=0.3))
+    assert climbs.refiner.climb == 0.3 and climbs.refiner.fallback == 0.1
+    with pytest.raises(ValueError, match="refine_climb"):
+        shipping.reship("tiny", refine_climb=1.0)
     banded = load_checkpoint(shipping.reship("tiny", refine_band=0.5))
     assert banded.refiner.lct.band == 0.5 and banded.refiner.fallback == 0.1
     with pytest.raises(ValueError, match="refine_band"):

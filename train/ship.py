@@ -21,7 +21,13 @@ from pathlib import Path
 import torch
 
 from nlosnet.models import INFERENCE_OPTIONS
-from nlosnet.models.refine import check_band, check_fallback, check_lateral, check_refine
+from nlosnet.models.refine import (
+    check_band,
+    check_climb,
+    check_fallback,
+    check_lateral,
+    check_refine,
+)
 from nlosnet.models.subscans import check_subscans
 from nlosnet.models.unet import VIEWS, check_views, check_window
 from train.loop import _atomic_bytes, save_torch
@@ -32,7 +38,7 @@ ZOO = Path(__file__).resolve().parent.parent / "nlosnet" / "zoo"
 # the inference settings of the physics family only, and how each is checked (the names are
 # nlosnet.models.INFERENCE_OPTIONS; n: the scan's points per side)
 PHYSICS_ONLY = ("albedo_in_mask", "refine", "refine_lateral", "refine_fallback", "refine_band",
-                "subscans")
+                "subscans", "refine_climb")
 _CHECKS = {"views": lambda v, n: check_views(v),
            "depth_window": lambda v, n: check_window(v, 1),  # the build checks slabs
            "albedo_in_mask": lambda v, n: bool(v),
@@ -40,7 +46,8 @@ _CHECKS = {"views": lambda v, n: check_views(v),
            "refine_lateral": check_lateral,
            "refine_fallback": lambda v, n: check_fallback(v),
            "refine_band": lambda v, n: check_band(v),
-           "subscans": lambda v, n: check_subscans(v)}
+           "subscans": lambda v, n: check_subscans(v),
+           "refine_climb": lambda v, n: check_climb(v)}
 assert set(_CHECKS) == set(INFERENCE_OPTIONS) and set(PHYSICS_ONLY) <= set(_CHECKS)
 
 
@@ -78,9 +85,10 @@ def ship(run, name: str, reproduce: str, test_table: str | None = None,
     multiplied by the mask's probability), ``refine`` (the depth moved to the LCT's peak
     within that many metres), ``refine_lateral`` (that LCT on means of so many points per
     side), ``refine_fallback`` (the whole profile searched where the window holds less than
-    that share of a pixel's strongest return) and ``refine_band`` (the share of that LCT's
-    frequencies along v kept). The card's ``config`` is the shipped one and
-    ``trained.options`` the run's own."""
+    that share of a pixel's strongest return), ``refine_climb`` (that return taken past the
+    window's end where the profile past its other end holds less than that share of it) and
+    ``refine_band`` (the share of that LCT's frequencies along v kept). The card's
+    ``config`` is the shipped one and ``trained.options`` the run's own."""
     run = Path(run)
     ck = torch.load(run / "best.pt", weights_only=True, map_location="cpu")
     slim = {k: ck[k] for k in ("model", "config", "geometry", "metrics")}
@@ -203,6 +211,11 @@ def main() -> int:
                     help="search a pixel's whole LCT profile where the refinement's window "
                          "holds less than A of its strongest return (model.options."
                          "refine_fallback; 0: never; physics family)")
+    ap.add_argument("--refine-climb", type=float, metavar="C",
+                    help="take a pixel's strongest LCT return past the refinement's window "
+                         "where the window's best cell is at its end on that return's rising "
+                         "flank and the profile past the other end holds less than C of it "
+                         "(model.options.refine_climb; 0: never; physics family)")
     ap.add_argument("--subscans", type=int, metavar="S",
                     help="serve a scan of S times the trained points per side as S x S "
                          "interleaved sub-scans in one run, refined once on the dense scan "

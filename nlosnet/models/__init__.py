@@ -14,7 +14,7 @@ from nlosnet.geometry import CaptureGeometry
 # sees them): a fine-tuning may change them (train.loop.init_weights), and
 # load_checkpoint(path, options=...) may override them.
 INFERENCE_OPTIONS = ("views", "depth_window", "albedo_in_mask", "refine", "refine_lateral",
-                     "refine_fallback", "refine_band", "subscans")
+                     "refine_fallback", "refine_band", "subscans", "refine_climb")
 
 _LAZY = {"LCTNet": "physics", "UnrolledLCT": "physics", "TransientUNet": "unet",
          "UNet2D": "unet"}

@@ -92,15 +92,17 @@ def _views_of_features(model, front: list[torch.Tensor], x: torch.Tensor,
     return no_object_without_counts(out, x)
 
 
-def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0, band=1.0):
+def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0, band=1.0, climb=0.0):
     """The depth refinement within ``refine`` m of the model's depth (:class:`PeakRefine`,
     its LCT on means of ``lateral`` x ``lateral`` scan points keeping the share ``band`` of
     its frequencies along v, the whole profile searched below ``fallback`` of its strongest
-    return), or None for 0; a ValueError naming the option otherwise (checked when the
-    refinement is off as well)."""
+    return, the strongest return taken past the window's end where the other side holds
+    less than ``climb`` of it), or None for 0; a ValueError naming the option otherwise
+    (checked when the refinement is off as well)."""
     from nlosnet.models.refine import (
         PeakRefine,
         check_band,
+        check_climb,
         check_fallback,
         check_lateral,
         check_refine,
@@ -108,9 +110,9 @@ def _refiner(g: CaptureGeometry, refine, lateral=1, fallback=0.0, band=1.0):
 
     window = check_refine(refine)
     lateral = check_lateral(lateral, g.n_points)
-    fallback, band = check_fallback(fallback), check_band(band)
+    fallback, band, climb = check_fallback(fallback), check_band(band), check_climb(climb)
     return PeakRefine(g, window=window, lateral=lateral, fallback=fallback,
-                      band=band) if window else None
+                      band=band, climb=climb) if window else None
 
 
 def _unit_max(v: torch.Tensor) -> torch.Tensor:
@@ -174,7 +176,10 @@ class LCTNet(nn.Module):
     ``r`` x ``r`` scan points, the blocks' profiles interpolated bilinearly onto the points (a
     quarter of the cost at ``r = 2``); ``refine_fallback = a``: a pixel whose window holds
     less than ``a`` of its profile's strongest return takes the peak of the whole profile
-    (:func:`~nlosnet.models.refine.local_peak_depth`); ``refine_band = b``: that LCT keeps the
+    (:func:`~nlosnet.models.refine.local_peak_depth`); ``refine_climb = c``: where the
+    window's best cell is at its end on the rising flank of the profile's strongest return
+    and the profile past the other end holds less than ``c`` of it, the pixel takes that
+    return; ``refine_band = b``: that LCT keeps the
     share ``b`` of its frequencies along v (about ``b`` times its cost); ``subscans = s``: the
     model serves a scan of ``s`` times its points per side, as ``s^2`` interleaved sub-scans
     of its own (one batch of the learned layers, their maps interleaved back:
@@ -194,14 +199,14 @@ class LCTNet(nn.Module):
                  counts_binning: int = 1, residual: bool = False, views: int = 1,
                  depth_window: int = 0, albedo_in_mask: bool = False, refine: float = 0.0,
                  refine_lateral: int = 1, refine_fallback: float = 0.0,
-                 refine_band: float = 1.0, subscans: int = 1):
+                 refine_band: float = 1.0, subscans: int = 1, refine_climb: float = 0.0):
         super().__init__()
         self.subscans = check_subscans(subscans)
         self.net_geometry, self.features = geometry, int(features)
         self.geometry = dataclasses.replace(geometry, n_points=geometry.n_points *
                                             self.subscans) if self.subscans > 1 else geometry
         self.refiner = _refiner(self.geometry, refine, refine_lateral, refine_fallback,
-                                refine_band)
+                                refine_band, refine_climb)
         self.albedo_in_mask = bool(albedo_in_mask)
         self.views = check_views(views)
         self.binning = int(time_binning)

@@ -53,6 +53,16 @@ def check_fallback(fallback) -> float:
     return float(fallback)
 
 
+def check_climb(climb) -> float:
+    """``refine_climb`` (the share of a pixel's strongest return that the profile past the
+    other end of :func:`local_peak_depth`'s window may hold where the window climbs to that
+    return; 0 = never) as a float in ``[0, 1)``, or a ValueError naming the option."""
+    if isinstance(climb, bool) or not isinstance(climb, (int, float)) or not 0 <= climb < 1:
+        raise ValueError(f"refine_climb: expected a share of the strongest return in [0, 1) "
+                         f"(0 = off), got {climb!r}")
+    return float(climb)
+
+
 def check_band(band) -> float:
     """``refine_band`` (the share of the v axis' frequencies :class:`PeakRefine`'s LCT keeps;
     1 = all, :class:`baselines.lct.LCT`'s ``band``) as a float in ``(0, 1]``, or a ValueError
@@ -64,7 +74,7 @@ def check_band(band) -> float:
 
 
 def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
-                     window: float, fallback: float = 0.0) -> torch.Tensor:
+                     window: float, fallback: float = 0.0, climb: float = 0.0) -> torch.Tensor:
     """Each pixel's depth moved to the peak of ``volume`` within ``window`` of it.
 
     Parameters
@@ -83,6 +93,12 @@ def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
         times the pixel's largest value anywhere on ``v`` (no surface answers near the
         model's depth: a depth hedged between two surfaces, as in front of an occluded
         plane), the peak is looked for over the whole profile instead. 0: never.
+    climb : float
+        In ``[0, 1)``. Where the window's best cell is at one of its ends with the profile
+        still rising past it, the pixel's strongest value lies beyond that end, and the
+        profile beyond the window's other end holds less than ``climb`` times that value
+        (one surface, out of the window's reach: an object's edge pixel whose model depth
+        is pulled towards the empty background), the peak is that strongest value. 0: never.
 
     Returns
     -------
@@ -113,9 +129,26 @@ def local_peak_depth(depth: torch.Tensor, volume: torch.Tensor, v: torch.Tensor,
     inside = (v_cand.clamp_min(0).sqrt() - d).abs() <= window
     vals = torch.where(inside, vol.gather(-1, cand), -1.0)
     best = cand.gather(-1, vals.argmax(-1, keepdim=True))  # (B, H, W, 1)
+    if climb > 0 or fallback > 0:  # the profile's strongest cell: one pass, its value gathered
+        arg = vol.argmax(-1, keepdim=True)
+        top = vol.gather(-1, arg)
+    if climb > 0:  # one surface beyond the window's end, nothing past its other end
+        lo = torch.where(inside, cand, k).amin(-1, keepdim=True)  # the window's ends
+        hi = torch.where(inside, cand, -1).amax(-1, keepdim=True)
+        at = vol.gather(-1, best)
+        nearer = (best == lo) & (arg < lo) & (vol.gather(-1, (best - 1).clamp_min(0)) > at)
+        deeper = (best == hi) & (arg > hi) & (vol.gather(-1, (best + 1).clamp_max(k - 1)) > at)
+        # the largest value past the end away from the climb: the cells past hi where it
+        # climbs nearer (s = 1), before lo otherwise (s = -1), as a 0 / 1 weight on the
+        # profile (vol >= 0): s c - t is a whole number, > 0 on that side (in onnxruntime a
+        # clip and a product cost less than comparisons, casts and selects over the profile)
+        s = torch.where(nearer, 1.0, -1.0).to(vol.dtype)  # (B, H, W, 1)
+        t = torch.where(nearer, hi, -lo).to(vol.dtype)
+        side = (s * torch.arange(k, device=depth.device, dtype=vol.dtype) - t).clamp(0, 1)
+        rest = (vol * side).amax(-1, keepdim=True)
+        best = torch.where((nearer | deeper) & (rest < climb * top), arg, best)
     if fallback > 0:  # no return near the model's depth: the profile's strongest cell
-        arg = vol.argmax(-1, keepdim=True)  # one pass; its value gathered
-        weak = vals.amax(-1, keepdim=True) < fallback * vol.gather(-1, arg)
+        weak = vals.amax(-1, keepdim=True) < fallback * top
         best = torch.where(weak, arg, best)
     below = vol.gather(-1, (best - 1).clamp_min(0))
     peak = vol.gather(-1, best)
@@ -180,7 +213,11 @@ class PeakRefine(nn.Module):
     any surface. With ``fallback`` > 0, a pixel whose window holds less than that share of
     its profile's strongest return looks for the peak over the whole profile (the model's
     depth hedged between two surfaces lies where neither answers; the same gate then
-    applies). With ``band`` below 1, the LCT keeps only that share of its frequencies along
+    applies). With ``climb`` > 0, a pixel whose window lies on the rising flank of its
+    strongest return, past the window's end, takes that return where the profile past the
+    other end holds less than that share of it (one surface out of reach: an object's edge
+    pixel pulled deep by the empty background; the same gate then applies). With ``band``
+    below 1, the LCT keeps only that share of its frequencies along
     its squared-distance axis (:class:`baselines.lct.LCT`'s ``band``): its grid has 2 cells
     per bin, so the upper half of the band carries little of the signal, and each
     frequency dropped is a share of the LCT's products saved. Parameter-free: a model option
@@ -193,8 +230,9 @@ class PeakRefine(nn.Module):
     quarter and leaves a mean RMSE of 3.4-4.5 mm on planes where 1 leaves 1.8-3.2), a 4 cm
     window (at the edges of a plate the models' depth is off by 2 cm and more), a slope
     bound of 0.05 (a plane tilted by under 3 degrees) and short moves of at most 7.5 mm kept
-    on any surface (longer ones off flat surfaces cost validation RMSE); ``fallback`` off
-    (the shipped models set it by ``refine_fallback``, chosen per model on validation);
+    on any surface (longer ones off flat surfaces cost validation RMSE); ``fallback`` and
+    ``climb`` off (the shipped models set them by ``refine_fallback`` and ``refine_climb``,
+    chosen per model on validation);
     ``band`` 1 (the shipped models set it by ``refine_band``, chosen per model on validation
     for speed: docs/concepts.md, "Depth refined at the LCT's peak").
     """
@@ -202,7 +240,7 @@ class PeakRefine(nn.Module):
     def __init__(self, geometry: CaptureGeometry, window: float = 0.04,
                  time_binning: int = 2, oversample: float = 2.0, lateral: int = 1,
                  snr: float = 10.0, max_slope: float = 0.05, near: float = 0.0075,
-                 fallback: float = 0.0, band: float = 1.0):
+                 fallback: float = 0.0, band: float = 1.0, climb: float = 0.0):
         super().__init__()
         from baselines.geometry import Scan
         from baselines.lct import LCT
@@ -228,6 +266,7 @@ class PeakRefine(nn.Module):
         self.max_slope, self.pitch = float(max_slope), g.wall_size / g.n_points
         self.near = float(near)
         self.fallback = check_fallback(fallback)
+        self.climb = check_climb(climb)
         if not 0 <= self.near <= self.window:
             raise ValueError(f"refine near: expected 0 <= near <= window = {window} m, "
                              f"got {near}")
@@ -254,7 +293,7 @@ class PeakRefine(nn.Module):
 
     def forward(self, depth: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         refined = local_peak_depth(depth, self.profile(tau), self.lct.v_centres, self.window,
-                                   self.fallback)
+                                   self.fallback, self.climb)
         keep = (depth_slope(refined, self.pitch) <= self.max_slope) | (
             (refined - depth).abs() <= self.near)
         return torch.where(keep, refined, depth)
