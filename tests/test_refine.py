@@ -208,22 +208,15 @@ def test_refine_is_an_eval_only_option_of_the_physics_model():
         c = blocks(tau)
         torch.testing.assert_close(c[:, 1:], a[:, 1:], rtol=0, atol=0)
         assert not torch.equal(c[:, 0], b[:, 0])  # its own profile
-    for bad in (-0.1, 1.0, True, "0.1"):
-        with pytest.raises(ValueError, match="refine_fallback"):
-            build_model("physics", g, refine=0.04, refine_fallback=bad, **opts)
-    falls = build_model("physics", g, refine=0.04, refine_fallback=0.1, **opts).eval()
-    falls.load_state_dict(plain.state_dict())
-    assert falls.refiner.fallback == 0.1 and refined.refiner.fallback == 0.0
-    with torch.no_grad():
-        torch.testing.assert_close(falls(tau)[:, 1:], a[:, 1:], rtol=0, atol=0)
-    for bad in (-0.1, 1.0, True, "0.3"):
-        with pytest.raises(ValueError, match="refine_climb"):
-            build_model("physics", g, refine=0.04, refine_climb=bad, **opts)
-    climbs = build_model("physics", g, refine=0.04, refine_climb=0.3, **opts).eval()
-    climbs.load_state_dict(plain.state_dict())
-    assert climbs.refiner.climb == 0.3 and refined.refiner.climb == 0.0
-    with torch.no_grad():
-        torch.testing.assert_close(climbs(tau)[:, 1:], a[:, 1:], rtol=0, atol=0)
+    for option, attr in (("refine_fallback", "fallback"), ("refine_climb", "climb")):
+        for bad in (-0.1, 1.0, True, "0.1"):  # shares of the strongest return in [0, 1)
+            with pytest.raises(ValueError, match=option):
+                build_model("physics", g, refine=0.04, **{option: bad}, **opts)
+        other = build_model("physics", g, refine=0.04, **{option: 0.1}, **opts).eval()
+        other.load_state_dict(plain.state_dict())
+        assert getattr(other.refiner, attr) == 0.1 and getattr(refined.refiner, attr) == 0.0
+        with torch.no_grad():  # depth only
+            torch.testing.assert_close(other(tau)[:, 1:], a[:, 1:], rtol=0, atol=0)
     for bad in (0, 1.5, True, "0.5"):
         with pytest.raises(ValueError, match="refine_band"):
             build_model("physics", g, refine=0.04, refine_band=bad, **opts)
