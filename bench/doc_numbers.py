@@ -81,7 +81,8 @@ def collect() -> dict:
 
 
 def fmt(value) -> str:
-    return f"{value:g}" if isinstance(value, float) else str(value)
+    """A number as it was rounded (``44.0`` stays ``44.0`` in a column of tenths)."""
+    return str(value)
 
 
 def pages() -> list[Path]:

@@ -99,6 +99,14 @@ def test_quoted_numbers_come_from_the_numbers_file():
     assert _doc_numbers().stale() == []
 
 
+def test_marked_numbers_are_written_as_they_were_rounded():
+    """A depth of 44.04 mm rounded to tenths is written 44.0 beside 43.6 in the card's
+    column, not 44; ratios, counts and method names as they are."""
+    mod = _doc_numbers()
+    assert [mod.fmt(v) for v in (44.0, 43.6, 0.494, 521674, "lct")] == [
+        "44.0", "43.6", "0.494", "521674", "lct"]
+
+
 def test_choose_page_quotes_only_marked_numbers():
     """choose.md once quoted the model at 57 mm and f-k at 98 mm where other pages said 43.9
     and 88.2: a measured number (mm, ms, x) on it must come through a mark."""
