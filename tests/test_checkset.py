@@ -118,7 +118,7 @@ def test_the_check_set_renders_to_a_dataset_with_its_stated_depths(tmp_path):
 # -0.6, -0.1, +0.1, +0.1, RMSE 0.3-1.9 mm against the LCT's 2.5). The 64 x 64 model (the
 # default's weights on four interleaved sub-scans, refined once at 64 x 64 on 2 x 2 means,
 # 40 % of the band), rendered at 64 x 64, is held to what it has, a regression
-# guard: -2.0 (-1.997), -0.4, -0.3, +0.1, +0.1 mm, and RMSE up to 1.6 mm over the LCT's on
+# guard: -2.0 (-1.997), -0.4, -0.3, 0.0, +0.1 mm, and RMSE up to 1.6 mm over the LCT's on
 # the 0.55 m plate, whose four corner pixels are 4-6 cm deep (the trained 64 x 64 model it
 # replaced had +2.1 mm on the near plane and 21.3 mm over the LCT's there).
 PLANE_BOUNDS = {"physics_confocal32": (2.0, 1.0), "physics_confocal32_broad": (2.0, 1.0),

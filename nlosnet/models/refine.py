@@ -42,25 +42,27 @@ def check_lateral(lateral, n_points: int) -> int:
     return lateral
 
 
+def _share_of_strongest(option: str, value) -> float:
+    """``value`` of ``option``, a share of a pixel's strongest return (0 = off), as a float in
+    ``[0, 1)``, or a ValueError naming the option."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1:
+        raise ValueError(f"{option}: expected a share of the strongest return in [0, 1) "
+                         f"(0 = off), got {value!r}")
+    return float(value)
+
+
 def check_fallback(fallback) -> float:
     """``refine_fallback`` (the share of a pixel's strongest return below which
     :func:`local_peak_depth` leaves the model's window; 0 = never) as a float in ``[0, 1)``,
     or a ValueError naming the option."""
-    if isinstance(fallback, bool) or not isinstance(fallback, (int, float)) \
-            or not 0 <= fallback < 1:
-        raise ValueError(f"refine_fallback: expected a share of the strongest return in "
-                         f"[0, 1) (0 = off), got {fallback!r}")
-    return float(fallback)
+    return _share_of_strongest("refine_fallback", fallback)
 
 
 def check_climb(climb) -> float:
     """``refine_climb`` (the share of a pixel's strongest return that the profile past the
     other end of :func:`local_peak_depth`'s window may hold where the window climbs to that
     return; 0 = never) as a float in ``[0, 1)``, or a ValueError naming the option."""
-    if isinstance(climb, bool) or not isinstance(climb, (int, float)) or not 0 <= climb < 1:
-        raise ValueError(f"refine_climb: expected a share of the strongest return in [0, 1) "
-                         f"(0 = off), got {climb!r}")
-    return float(climb)
+    return _share_of_strongest("refine_climb", climb)
 
 
 def check_band(band) -> float:
