@@ -12,7 +12,9 @@ each model through ``nlosnet infer``'s fitting (rescaled into its frame). Consis
 measurement and the transient the maps predict under the forward model: 1 is a perfect
 prediction up to a gain and an offset. Shape: the capture's check of
 :mod:`eval.real_checks` on the albedo (the exit sign reads upright left to right, S and U
-are two letters, the outdoor S is an S).
+are two letters, the outdoor S is an S). With ``--lct-bins K ...`` also the LCT of each
+capture with every ``K`` of its bins summed, beside the bin width each model is given: what
+the physics shows of a capture at a model's time resolution.
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ def main() -> int:
                          "PATH@KEY=VALUE[,KEY=VALUE] with these inference settings instead "
                          "of its own (e.g. runs/x/best.pt@views=4,refine=0.04); repeat "
                          "(default: the shipped default's .onnx)")
+    ap.add_argument("--lct-bins", type=int, nargs="*", default=[], metavar="K",
+                    help="also run the LCT on each capture with every K of its bins summed "
+                         "(K = 1: its own bins), and print what it reads at each bin width "
+                         "beside the bin width each model is given")
     ap.add_argument("--figure", help="also draw every capture's albedo and depth, the first "
                     "model beside the LCT and f-k, into this PNG (docs/img/real_captures.png)")
     args = ap.parse_args()
@@ -74,9 +80,51 @@ def main() -> int:
                 shown.setdefault(f.stem, []).insert(0, (Path(model.name).stem, r))
             print(f"| {f.name} | {label} | {consistency(cap, r):.3f} | {shape(f, r)} | "
                   f"{int(r.mask.sum())}/{r.mask.size} | {r.runtime_s:.4f} |", flush=True)
+    if args.lct_bins:
+        print(bin_widths(files, args.lct_bins, models))
     if args.figure:
         print(f"figure: {figure(shown, args.figure)}", file=sys.stderr)
     return 0
+
+
+def bin_widths(files, sums: list[int], models) -> str:
+    """What the LCT reads of each capture at coarser bins, as a markdown table: for each
+    capture and each ``K`` of ``sums``, the LCT (``nlosnet reconstruct``'s defaults, no
+    further binning) of the capture with every ``K`` bins summed (:meth:`~nlosnet.capture.
+    Capture.bin_time`), its consistency with the capture at its own bins and its shape
+    check; then each model's bin width in the capture's own frame (its bin times the fit's
+    depth scale: :func:`nlosnet.infer.fit_capture`), and that of its learned layers'
+    sums where its sidecar states ``counts_binning``. A reconstruction given coarser bins
+    than the width at which the LCT's check fails is unlikely to pass it
+    (``docs/model_card.md``, "What it fails on")."""
+    from eval import real_checks
+    from eval.consistency import consistency
+    from nlosnet.infer import fit_capture
+    from nlosnet.io import read_capture
+    from nlosnet.reconstruct import quiet_log, reconstruct_capture
+
+    rows = ["| capture | bins summed | bin width mm | LCT consistency | LCT shape check |",
+            "|---|---|---|---|---|"]
+    for f in files:
+        cap = read_capture(f)
+        for k in sums:
+            # the trailing partial group cropped first (bin_time would warn of it)
+            ck = cap if k == 1 else cap.crop_bins(0, cap.n_bins // k * k).bin_time(k)
+            with quiet_log():
+                r = reconstruct_capture(ck, "lct", max_bins=ck.n_bins)
+            ok = "-" if f.stem not in real_checks.CHECKS else (
+                "pass" if real_checks.check(f.stem, r.albedo) else "fail")
+            rows.append(f"| {f.name} | {k} | {1e3 * ck.delta_t:.1f} | "
+                        f"{consistency(cap, r):.3f} | {ok} |")
+        for label, model in models:
+            fit = fit_capture(cap, model.geometry, source=f)
+            width = model.geometry.delta_t * fit.depth_scale
+            opts = getattr(model, "sidecar", {}).get("config", {}).get("model", {}).get(
+                "options", {})
+            cb = opts.get("counts_binning", 1)
+            sums_of = f", its learned layers {1e3 * width * cb:.1f}" if cb > 1 else ""
+            rows.append(f"| {f.name} | {label}: its bins | {1e3 * width:.1f}{sums_of} | | |")
+    return "\n".join(rows)
 
 
 def load_model(spec: str):

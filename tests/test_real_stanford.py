@@ -172,3 +172,28 @@ def test_the_64_point_model_serves_a_64_point_capture_at_full_resolution(name):
 
 
 CONSISTENCY_64 = {"data_exit_sign.mat": 0.94, "data_outdoor_s.mat": 0.79, "data_s_u.mat": 0.74}
+
+
+@pytest.mark.parametrize("name", ["data_exit_sign.mat", "data_s_u.mat"])
+def test_the_lct_reads_the_sign_and_the_two_letters_only_with_bins_finer_than_the_models(name):
+    """The model card's "What its bins can show": the LCT passes the exit sign's and the
+    S-U's checks with 4.8 mm bins and fails both with 9.6 mm ones (the default is given 8.0
+    and 9.3 mm bins of them); on the exit sign the arrow still lies below the text."""
+    from nlosnet import zoo
+    from nlosnet.geometry import CaptureGeometry
+    from nlosnet.infer import fit_capture
+    from nlosnet.reconstruct import quiet_log, reconstruct_capture
+
+    cap = read_capture(REAL_DATA / name)
+    stem = name.removesuffix(".mat")
+    g = CaptureGeometry.from_dict(zoo.card(zoo.DEFAULT)["geometry"])
+    given = g.delta_t * fit_capture(cap, g).depth_scale  # its bins in the capture's frame
+    assert given > 6 * cap.delta_t  # 7.2 mm: the LCT fails from there on
+    albedo = {}
+    for k in (4, 8):
+        with quiet_log():
+            albedo[k] = reconstruct_capture(cap.bin_time(k), "lct",
+                                            max_bins=cap.n_bins // k).albedo
+    assert check(stem, albedo[4]) and not check(stem, albedo[8])
+    if stem == "data_exit_sign":
+        assert exit_sign_reads(albedo[8]) == (True, False)
