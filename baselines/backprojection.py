@@ -24,9 +24,15 @@ bin that contains the path. The weight ``w`` selects the variant:
 Fast path: when the sensor grid is regular on the wall and the voxel grid's lateral spacing
 divides it (spacing ``ds / m`` for integers ``m``), every voxel-sensor offset falls on one
 lattice, so distances and (confocal) bin indices come from a small table per depth plane
-instead of being recomputed for each of the ``pairs x voxels`` terms. Other geometries use a
-general chunked path. Both keep memory bounded (``chunk_elements``) and skip scan points
-whose traces carry no counts, and bins outside the voxels' path window.
+instead of being recomputed for each of the ``pairs x voxels`` terms. With a laser apart
+from the sensors (single-laser and exhaustive captures) each laser's leg to every voxel is
+computed once and each term costs one addition, one integer copy and one gather, in
+buffers reused from step to step; where the lasers lie on the sensors' own spots (the
+exhaustive captures of a scanned grid) a pair and its reciprocal share their paths and
+weights, so their traces are added and each unordered pair is back-projected once (half
+the terms). Other geometries use a general chunked path. All keep memory bounded
+(``chunk_elements``) and skip scan points whose traces carry no counts, and bins outside
+the voxels' path window.
 """
 
 from __future__ import annotations
@@ -87,6 +93,11 @@ class _Plan:
         self.k0, self.k1 = scan.bin_window((float(vox.z.min()), float(vox.z.max())), xy_box)
         self.t0 = scan.t_start + self.k0 * scan.delta_t
         self.n_win = self.k1 - self.k0
+        # every path of the box lies in the window (not clipped to the capture's bins): the
+        # pairs' kernel then needs no clamp (its zero bins at each end take a path rounded
+        # out by a last digit)
+        lo, hi = scan.path_window((float(vox.z.min()), float(vox.z.max())), xy_box)
+        self.inside = lo >= self.t0 and hi <= self.t0 + self.n_win * scan.delta_t
         # confocal attenuation compensation without cosines: a weight per bin (docstring)
         self.bin_weight = None
         if scan.kind == "confocal" and weighting in ("diffuse", "retroreflective") \
@@ -96,6 +107,8 @@ class _Plan:
             self.bin_weight = (centres.clamp_min(0) / 2) ** (2 * self.a)
             self.a = 0.0
         self.vox = vox
+        self.z_v = vox.points().reshape(-1, 3)[:, 2].to(device)  # (V,) the weights' z
+        self._legs: dict = {}  # dtype -> the sensors' legs to every voxel (_sensor_legs)
         axes = scan.axes
         lat = None
         if axes is not None:
@@ -150,6 +163,10 @@ def _window(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
 def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
                 chunk_elements: int, skip: bool) -> torch.Tensor:
     """Lattice back-projection of one ``(B, T, H, W)`` block (one laser, or confocal)."""
+    if laser is not None:  # a laser's block: the pairs' kernel, every sensor
+        out = _bp_pairs(_pair_traces(tau[:, :, None, None], plan), plan,
+                        laser[None], None, chunk_elements, skip)
+        return out.reshape(tau.shape[0], *plan.shape)
     b = tau.shape[0]
     h, w = plan.scan.grid_shape
     n_vox = math.prod(plan.shape)
@@ -160,35 +177,134 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     if live.numel() == 0:
         return out.reshape(b, *plan.shape)
     jy, jx = live // w, live % w
-    if plan.k_table is not None:
-        kview = plan.view(plan.k_table)
-    else:
-        rview = plan.view(plan.r_s)
-        vx = plan.vox.to(device=tau.device)
-        pts = vx.points().reshape(-1, 3)
-        r_l = (pts - laser.to(pts)).norm(dim=-1)  # (V,)
-        z_v = pts[:, 2]
+    kview = plan.view(plan.k_table)
     wview = plan.view(plan.w_table) if plan.w_table is not None else None
     step = max(1, chunk_elements // max(1, n_vox * b))
     for i in range(0, live.numel(), step):
         cy, cx = jy[i:i + step], jx[i:i + step]
-        idx_data = live[i:i + step]
-        if plan.k_table is not None:
-            k = kview[cy, cx].reshape(cy.numel(), n_vox)
-            wgt = None if wview is None else wview[cy, cx].reshape(cy.numel(), n_vox)
-        else:
-            rs = rview[cy, cx].reshape(cy.numel(), n_vox)
-            kf = torch.floor((rs + r_l - plan.t0) / plan.scan.delta_t)
-            k = torch.where((kf >= 0) & (kf < plan.n_win), kf,
-                            torch.full_like(kf, plan.n_win)).long()
-            wgt = None
-            if plan.a != 0 or plan.c != 0:
-                wgt = (rs * r_l) ** plan.a * (rs * r_l / z_v ** 2) ** plan.c
-        vals = data[:, idx_data].gather(2, k.unsqueeze(0).expand(b, -1, -1))
-        if wgt is not None:
-            vals = vals * wgt.to(tau.real.dtype)
+        k = kview[cy, cx].reshape(cy.numel(), n_vox)
+        vals = data[:, live[i:i + step]].gather(2, k.unsqueeze(0).expand(b, -1, -1))
+        if wview is not None:
+            vals = vals * wview[cy, cx].reshape(cy.numel(), n_vox).to(tau.real.dtype)
         out.add_(vals.sum(1))
     return out.reshape(b, *plan.shape)
+
+
+PAIR_CHUNK = 1 << 18  # terms per step of the pairs' kernel: its buffers stay in cache
+
+
+def _pair_traces(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
+    """``(B, T, Lh, Lw, H, W) -> (L, B, S, T' + 2)``: each laser's traces in the plan's bin
+    window, sensors in the lattice tables' (flipped) order, a zero bin at each end (where
+    paths outside the window land)."""
+    b, lh, lw, h, w = tau.shape[0], *tau.shape[2:]
+    win = tau[:, plan.k0:plan.k1].flip(-1, -2).reshape(b, plan.n_win, lh * lw, h * w)
+    if plan.bin_weight is not None:
+        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.real.dtype)[:, None, None]
+    return torch.nn.functional.pad(win.permute(2, 0, 3, 1), (1, 1))
+
+
+LEGS_CACHED = 1 << 26  # sensor x voxel terms up to which a plan keeps the sensors' legs
+
+
+def _sensor_legs(plan: _Plan, rows: torch.Tensor, dtype):
+    """``(sensor leg / delta_t, weight factor or None)`` of the flipped sensors ``rows``
+    (ascending) to every voxel, ``(len(rows), V)`` each: float64 paths (bins to the bin),
+    weights in ``dtype``. Up to :data:`LEGS_CACHED` terms the plan keeps every sensor's
+    (12 bytes a term in float32) and a run of consecutive sensors is a view of them."""
+    h, w = plan.scan.grid_shape
+    n_s, n_vox = h * w, math.prod(plan.shape)
+    key = str(dtype)
+    if key not in plan._legs and n_s * n_vox <= LEGS_CACHED:
+        plan._legs[key] = _sensor_legs_of(plan, torch.arange(n_s, device=rows.device), dtype)
+    if key not in plan._legs:
+        return _sensor_legs_of(plan, rows, dtype)
+    a_s, g_s = plan._legs[key]
+    i0, m = int(rows[0]), rows.numel()
+    if int(rows[-1]) - i0 + 1 == m:  # consecutive: views
+        return a_s[i0:i0 + m], None if g_s is None else g_s[i0:i0 + m]
+    return a_s[rows], None if g_s is None else g_s[rows]
+
+
+def _sensor_legs_of(plan: _Plan, rows: torch.Tensor, dtype):
+    h, w = plan.scan.grid_shape
+    r = plan.view(plan.r_s)[rows // w, rows % w].reshape(rows.numel(), -1)
+    g = None
+    if plan.a != 0 or plan.c != 0:
+        g = (r ** plan.a * (r / plan.z_v) ** plan.c).to(dtype)
+    return r / plan.scan.delta_t, g
+
+
+def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
+              upper: bool | None, chunk_elements: int, skip: bool) -> torch.Tensor:
+    """Back-projection over laser-sensor pairs on the lattice: ``traces`` ``(L, B, S, T' +
+    2)`` (:func:`_pair_traces`) of the lasers at ``lasers`` ``(L, 3)`` -> ``(B, V)``.
+
+    Each laser's leg to every voxel is computed once, each sensor's comes from the plan's
+    lattice table, and a term's bin is ``floor((r_l + r_s - t0) / dt)`` (the bin that
+    contains its path, as the forward model's). The weight ``(r_l r_s)^a ((r_l / z)(r_s /
+    z))^c`` factors into a laser part, applied once per voxel after the sum over sensors,
+    and a sensor part. ``upper``: with the lasers' own flipped indices as sensors (the
+    reciprocal pairs folded into one, :func:`_run`), laser ``i`` takes the sensors ``s <=
+    i`` only. The bins, their integer copies and the gathered values live in
+    buffers of about :data:`PAIR_CHUNK` terms, reused from step to step (fresh tensors of
+    tens of MB cost more in page faults than the arithmetic); under autograd the gathered
+    values are fresh tensors, the gather's backward a scatter.
+    """
+    n_l, b, n_s = traces.shape[:3]
+    n_vox = math.prod(plan.shape)
+    dev, dt = traces.device, plan.scan.delta_t
+    out = torch.zeros(b, n_vox, dtype=traces.dtype, device=dev)
+    if n_s == 0 or n_vox == 0:
+        return out
+    grad = torch.is_grad_enabled() and traces.requires_grad
+    pts = plan.vox.points().reshape(-1, 3).to(dev)
+    live = (traces != 0).any(-1).any(1) if skip else torch.ones(n_l, n_s, dtype=torch.bool,
+                                                               device=dev)
+    rows = max(1, min(chunk_elements, PAIR_CHUNK) // max(1, n_vox * b))
+    kf = torch.empty(rows, n_vox, dtype=torch.float64, device=dev)
+    ki = torch.empty(rows, n_vox, dtype=torch.int64, device=dev)
+    buf = torch.empty(b, rows, n_vox, dtype=traces.dtype, device=dev)
+    buf_acc = torch.empty(b, n_vox, dtype=traces.dtype, device=dev)
+    top = float(plan.n_win + 1)
+    for li in range(n_l):
+        sel = live[li]
+        if upper:
+            sel = sel.clone()
+            sel[: n_s - 1 - li] = False  # flipped j = S - 1 - s: the sensors s <= laser i
+        idx = torch.nonzero(sel).flatten()
+        if idx.numel() == 0:
+            continue
+        r_l = (pts - lasers[li].to(pts)).norm(dim=-1)  # (V,)
+        lead = (r_l - plan.t0) / dt + 1.0  # the window's first bin is bin 1 of the traces
+        acc = torch.zeros(b, n_vox, dtype=traces.dtype, device=dev) if grad else \
+            buf_acc.zero_()
+        for i in range(0, idx.numel(), rows):
+            part = idx[i:i + rows]
+            m = part.numel()
+            a_s, g_s = _sensor_legs(plan, part, traces.real.dtype)
+            k = kf[:m]
+            torch.add(a_s, lead, out=k)
+            if not plan.inside:
+                k.clamp_(0.0, top)
+            # > -1: the integer copy truncates towards 0, as floor does (under autograd a
+            # fresh copy: the gather's backward keeps its index)
+            index = (k.long() if grad else ki[:m].copy_(k)).expand(b, m, n_vox)
+            j0 = int(part[0])
+            src = traces[li].narrow(1, j0, m) if int(part[-1]) - j0 + 1 == m else \
+                traces[li][:, part]
+            if grad:
+                vals = src.gather(2, index)
+            else:
+                vals = torch.gather(src, 2, index, out=buf[:, :m])
+            if g_s is not None:
+                vals = vals * g_s if grad else vals.mul_(g_s)
+            acc = acc + vals.sum(1) if grad else acc.add_(vals.sum(1))
+        if plan.a != 0 or plan.c != 0:
+            f_l = (r_l ** plan.a * (r_l / plan.z_v) ** plan.c).to(traces.real.dtype)
+            acc = acc * f_l if grad else acc.mul_(f_l)
+        out = out + acc if grad else out.add_(acc)
+    return out
 
 
 def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
@@ -231,6 +347,8 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool) -> tor
     lasers = scan.lasers()
     if scan.kind == "single_laser":
         return fn(tau, plan, lasers[0], chunk_elements, skip)
+    if plan.lattice:
+        return _bp_exhaustive(tau, plan, lasers, chunk_elements, skip)
     lh, lw = scan.laser_shape
     out = None
     for li in range(lh * lw):
@@ -242,6 +360,24 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool) -> tor
     if out is None:
         out = torch.zeros(tau.shape[0], *plan.shape, dtype=tau.dtype, device=tau.device)
     return out
+
+
+def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_elements: int,
+                   skip: bool) -> torch.Tensor:
+    """Exhaustive back-projection on the lattice (:func:`_bp_pairs`). Where the lasers lie on
+    the sensors' own spots, a pair and its reciprocal (laser and sensor swapped) have the same
+    path to every voxel and the same weight, so their traces are added and each unordered
+    pair is back-projected once: half the terms."""
+    scan = plan.scan
+    b, t, lh, lw, h, w = tau.shape
+    same = (lh, lw) == (h, w) and torch.equal(scan.laser_grid, scan.sensor_grid)
+    if same:
+        m = tau.reshape(b, t, h * w, h * w)
+        folded = m + m.transpose(-1, -2)  # (l, s) + (s, l)
+        folded = torch.tril(folded) - torch.diag_embed(torch.diagonal(m, dim1=-2, dim2=-1))
+        tau = folded.reshape(tau.shape)  # s <= l kept, the diagonal once
+    out = _bp_pairs(_pair_traces(tau, plan), plan, lasers, same or None, chunk_elements, skip)
+    return out.reshape(b, *plan.shape)
 
 
 def backproject(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *, weighting: str = "none",

@@ -342,6 +342,69 @@ def test_bp_adjoint_weighting_is_the_forward_adjoint(kind, lattice):
     assert _dot_test(op.A, bp, x, y) < 1e-12
 
 
+def _bp_by_the_formula(tau, scan, vox, weighting, wall_cosines):
+    """Back-projection term by term (module docstring of baselines.backprojection): every
+    laser, sensor and voxel, the bin that holds the path, the weight of ``weighting``."""
+    a = {"none": 0.0, "diffuse": 2.0, "retroreflective": 1.0, "adjoint": -2.0}[weighting]
+    c = 1.0 if wall_cosines else 0.0
+    pts = vox.points().reshape(-1, 3)
+    r_l = torch.cdist(scan.lasers(), pts)  # (L, V)
+    r_s = torch.cdist(scan.sensor_grid.reshape(-1, 3), pts)  # (S, V)
+    path = r_l[:, None] + r_s[None]  # (L, S, V)
+    k = torch.floor((path - scan.t_start) / scan.delta_t).long()
+    inside = (k >= 0) & (k < scan.n_bins)
+    w = (r_l[:, None] * r_s[None]) ** a * (r_l[:, None] * r_s[None] / pts[:, 2] ** 2) ** c
+    b = tau.shape[0]
+    flat = tau.reshape(b, scan.n_bins, -1).transpose(1, 2)  # (B, L S, T)
+    vals = flat.gather(2, k.clamp(0, scan.n_bins - 1).reshape(1, -1, pts.shape[0])
+                       .expand(b, -1, -1)).reshape(b, *k.shape)
+    return (vals * torch.where(inside, w, 0).to(tau.dtype)).sum((1, 2)).reshape(b, *vox.shape)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.complex64])
+@pytest.mark.parametrize("weighting,cosines", [("none", False), ("diffuse", True),
+                                               ("retroreflective", True), ("adjoint", False)])
+def test_exhaustive_bp_on_the_sensors_own_grid_folds_reciprocal_pairs(dtype, weighting,
+                                                                      cosines):
+    """Lasers on the sensors' own spots: a pair and its reciprocal are back-projected once,
+    with their traces added (half the terms), and the answer is the term-by-term sum;
+    sparse traces (skipped lasers and sensors), a batch, voxels half the pitch apart."""
+    grid = wall_grid(0.6, 3)
+    scan = Scan("exhaustive", grid, 0.02, 0.1, 90, grid)
+    vox = VoxelGrid(pixel_centres(0.6, 6), pixel_centres(0.6, 6),
+                    torch.linspace(0.25, 0.6, 4, dtype=torch.float64))
+    g = torch.Generator().manual_seed(3)
+    tau = torch.rand(2, *scan.transient_shape, generator=g, dtype=torch.float64)
+    tau[:, :, 0, 1] = 0  # a laser without counts
+    tau[:, :, :, :, 2, 2] = 0  # a sensor without counts
+    tau = tau.to(dtype)
+    bp = BackProjection(scan, vox, weighting=weighting, wall_cosines=cosines)
+    assert bp._plan(torch.device("cpu")).lattice
+    tol = dict(rtol=1e-12, atol=1e-12) if dtype == torch.float64 else dict(rtol=1e-5,
+                                                                          atol=1e-5)
+    ref = _bp_by_the_formula(tau.to(torch.complex128 if dtype.is_complex else torch.float64),
+                             scan, vox, weighting, cosines)
+    torch.testing.assert_close(bp(tau), ref.to(dtype), **tol)
+    if weighting == "adjoint" and dtype == torch.float64:  # the forward model's adjoint
+        op = ThreeBounceOperator(scan, vox, wall_cosines=cosines)
+        torch.testing.assert_close(bp(tau), op.A_adjoint(tau), **tol)
+
+
+def test_exhaustive_bp_gradcheck_float64_with_folded_pairs():
+    """The folded pairs' path under autograd (fresh tensors instead of its buffers)."""
+    grid = wall_grid(0.6, 2)
+    scan = Scan("exhaustive", grid, 0.05, 0.2, 30, grid)
+    vox = VoxelGrid(pixel_centres(0.6, 2), pixel_centres(0.6, 2),
+                    torch.tensor([0.3, 0.5], dtype=torch.float64))
+    bp = BackProjection(scan, vox, weighting="diffuse", wall_cosines=True)
+    tau = torch.rand(1, *scan.transient_shape, generator=torch.Generator().manual_seed(0),
+                     dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(bp, (tau,), eps=1e-6, atol=1e-8)
+    with torch.no_grad():  # and it is the same function without autograd
+        torch.testing.assert_close(bp(tau), bp(tau.detach().requires_grad_()).detach(),
+                                   rtol=1e-12, atol=1e-12)
+
+
 def test_moveout_conserves_counts_and_is_exact_straight_ahead():
     g = torch.Generator().manual_seed(0)
     sep = torch.tensor([0.0, 0.2, 0.5], dtype=torch.float64)
