@@ -195,21 +195,24 @@ PAIR_CHUNK = 1 << 18  # terms per step of the pairs' kernel: its buffers stay in
 
 def _pair_traces(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
     """``(B, T, Lh, Lw, H, W) -> (L, B, S, T' + 2)``: each laser's traces in the plan's bin
-    window, sensors in the lattice tables' (flipped) order, a zero bin at each end (where
-    paths outside the window land)."""
+    window, a zero bin at each end (where paths outside the window land); one copy."""
     b, lh, lw, h, w = tau.shape[0], *tau.shape[2:]
-    win = tau[:, plan.k0:plan.k1].flip(-1, -2).reshape(b, plan.n_win, lh * lw, h * w)
+    win = tau[:, plan.k0:plan.k1].reshape(b, plan.n_win, lh * lw, h * w).permute(2, 0, 3, 1)
     if plan.bin_weight is not None:
-        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.real.dtype)[:, None, None]
-    return torch.nn.functional.pad(win.permute(2, 0, 3, 1), (1, 1))
+        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.real.dtype)
+    out = torch.empty(lh * lw, b, h * w, plan.n_win + 2, dtype=tau.dtype, device=tau.device)
+    out[..., 1:-1] = win
+    out[..., 0] = 0
+    out[..., -1] = 0
+    return out
 
 
 LEGS_CACHED = 1 << 26  # sensor x voxel terms up to which a plan keeps the sensors' legs
 
 
 def _sensor_legs(plan: _Plan, rows: torch.Tensor, dtype):
-    """``(sensor leg / delta_t, weight factor or None)`` of the flipped sensors ``rows``
-    (ascending) to every voxel, ``(len(rows), V)`` each: float64 paths (bins to the bin),
+    """``(sensor leg / delta_t, weight factor or None)`` of the sensors ``rows`` (flattened
+    indices, ascending) to every voxel, ``(len(rows), V)`` each: float64 paths (bins to the bin),
     weights in ``dtype``. Up to :data:`LEGS_CACHED` terms the plan keeps every sensor's
     (12 bytes a term in float32) and a run of consecutive sensors is a view of them."""
     h, w = plan.scan.grid_shape
@@ -228,7 +231,8 @@ def _sensor_legs(plan: _Plan, rows: torch.Tensor, dtype):
 
 def _sensor_legs_of(plan: _Plan, rows: torch.Tensor, dtype):
     h, w = plan.scan.grid_shape
-    r = plan.view(plan.r_s)[rows // w, rows % w].reshape(rows.numel(), -1)
+    j = h * w - 1 - rows  # the lattice tables' flipped sensor order
+    r = plan.view(plan.r_s)[j // w, j % w].reshape(rows.numel(), -1)
     g = None
     if plan.a != 0 or plan.c != 0:
         g = (r ** plan.a * (r / plan.z_v) ** plan.c).to(dtype)
@@ -244,12 +248,12 @@ def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
     lattice table, and a term's bin is ``floor((r_l + r_s - t0) / dt)`` (the bin that
     contains its path, as the forward model's). The weight ``(r_l r_s)^a ((r_l / z)(r_s /
     z))^c`` factors into a laser part, applied once per voxel after the sum over sensors,
-    and a sensor part. ``upper``: with the lasers' own flipped indices as sensors (the
-    reciprocal pairs folded into one, :func:`_run`), laser ``i`` takes the sensors ``s <=
-    i`` only. The bins, their integer copies and the gathered values live in
-    buffers of about :data:`PAIR_CHUNK` terms, reused from step to step (fresh tensors of
-    tens of MB cost more in page faults than the arithmetic); under autograd the gathered
-    values are fresh tensors, the gather's backward a scatter.
+    and a sensor part. ``upper``: on a reciprocal grid, the pairs folded
+    (:func:`fold_reciprocal`), laser ``i`` takes the sensors ``s <= i`` only. The bins,
+    their integer copies and the gathered values live in buffers of about
+    :data:`PAIR_CHUNK` terms, reused from step to step (fresh tensors of tens of MB cost
+    more in page faults than the arithmetic); under autograd the gathered values are fresh
+    tensors, the gather's backward a scatter.
     """
     n_l, b, n_s = traces.shape[:3]
     n_vox = math.prod(plan.shape)
@@ -271,7 +275,7 @@ def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
         sel = live[li]
         if upper:
             sel = sel.clone()
-            sel[: n_s - 1 - li] = False  # flipped j = S - 1 - s: the sensors s <= laser i
+            sel[li + 1:] = False  # the sensors s <= laser i
         idx = torch.nonzero(sel).flatten()
         if idx.numel() == 0:
             continue
@@ -335,7 +339,8 @@ def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     return out.reshape(b, *plan.shape)
 
 
-def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool) -> torch.Tensor:
+def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool,
+         folded: bool = False) -> torch.Tensor:
     scan = plan.scan
     if tau.is_complex():  # the phasor field (baselines.phasor): check its real view
         scan.check(tau.real)
@@ -348,7 +353,7 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool) -> tor
     if scan.kind == "single_laser":
         return fn(tau, plan, lasers[0], chunk_elements, skip)
     if plan.lattice:
-        return _bp_exhaustive(tau, plan, lasers, chunk_elements, skip)
+        return _bp_exhaustive(tau, plan, lasers, chunk_elements, skip, folded)
     lh, lw = scan.laser_shape
     out = None
     for li in range(lh * lw):
@@ -362,22 +367,38 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool) -> tor
     return out
 
 
+def reciprocal_grid(scan: Scan) -> bool:
+    """Whether an exhaustive scan's lasers lie on its sensors' own spots, in the same order
+    (the laser grid is the sensor grid): a pair and its reciprocal then share their paths."""
+    return scan.kind == "exhaustive" and tuple(scan.laser_shape) == tuple(scan.grid_shape) \
+        and torch.equal(scan.laser_grid, scan.sensor_grid)
+
+
+def fold_reciprocal(tau: torch.Tensor) -> torch.Tensor:
+    """``(B, T, L, L', H, W)`` exhaustive traces on a reciprocal grid (:func:`reciprocal_grid`)
+    -> the same shape, each pair ``(l, s)`` with ``s < l`` (flattened indices) holding its own
+    and its reciprocal's traces added, the diagonal as it was, ``s > l`` zero: a linear map
+    after which back-projecting the pairs ``s <= l`` is back-projecting every pair."""
+    b, t = tau.shape[:2]
+    n = math.prod(tau.shape[2:4])
+    m = tau.reshape(b, t, n, n)
+    folded = torch.tril(m + m.transpose(-1, -2)) - torch.diag_embed(
+        torch.diagonal(m, dim1=-2, dim2=-1))
+    return folded.reshape(tau.shape)
+
+
 def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_elements: int,
-                   skip: bool) -> torch.Tensor:
+                   skip: bool, folded: bool = False) -> torch.Tensor:
     """Exhaustive back-projection on the lattice (:func:`_bp_pairs`). Where the lasers lie on
     the sensors' own spots, a pair and its reciprocal (laser and sensor swapped) have the same
-    path to every voxel and the same weight, so their traces are added and each unordered
-    pair is back-projected once: half the terms."""
-    scan = plan.scan
-    b, t, lh, lw, h, w = tau.shape
-    same = (lh, lw) == (h, w) and torch.equal(scan.laser_grid, scan.sensor_grid)
-    if same:
-        m = tau.reshape(b, t, h * w, h * w)
-        folded = m + m.transpose(-1, -2)  # (l, s) + (s, l)
-        folded = torch.tril(folded) - torch.diag_embed(torch.diagonal(m, dim1=-2, dim2=-1))
-        tau = folded.reshape(tau.shape)  # s <= l kept, the diagonal once
+    path to every voxel and the same weight, so their traces are added
+    (:func:`fold_reciprocal`, unless ``folded`` says they are) and each unordered pair is
+    back-projected once: half the terms."""
+    same = reciprocal_grid(plan.scan)
+    if same and not folded:
+        tau = fold_reciprocal(tau)
     out = _bp_pairs(_pair_traces(tau, plan), plan, lasers, same or None, chunk_elements, skip)
-    return out.reshape(b, *plan.shape)
+    return out.reshape(tau.shape[0], *plan.shape)
 
 
 def backproject(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *, weighting: str = "none",
@@ -415,7 +436,10 @@ def backproject(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *, weighting: 
 class BackProjection(nn.Module):
     """:func:`backproject` as a module; the geometry tables are computed once.
 
-    Parameters are those of :func:`backproject`. ``forward(tau)`` returns ``(B, Z, Y, X)``.
+    Parameters are those of :func:`backproject`. ``forward(tau)`` returns ``(B, Z, Y, X)``;
+    ``forward(tau, folded=True)`` takes traces already folded (:func:`fold_reciprocal`: a
+    caller that filters the traces first, as :class:`baselines.phasor.PhasorBackProjection`,
+    folds the real ones and filters half as many).
     """
 
     def __init__(self, scan: Scan, voxels: VoxelGrid, *, weighting: str = "none",
@@ -437,9 +461,14 @@ class BackProjection(nn.Module):
                                          self.wall_cosines, device)
         return self._plans[key]
 
-    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+    def forward(self, tau: torch.Tensor, folded: bool = False) -> torch.Tensor:
+        """``folded``: ``tau`` is already :func:`fold_reciprocal`'s (an exhaustive scan on a
+        reciprocal grid, :func:`reciprocal_grid`), so it is not folded again."""
+        if folded and not reciprocal_grid(self.scan):
+            raise ValueError("folded: only an exhaustive scan whose laser grid is its sensor "
+                             "grid has reciprocal pairs to fold")
         return _run(tau, self._plan(tau.device), self.chunk_elements,
-                    self.skip_empty and not tau.requires_grad)
+                    self.skip_empty and not tau.requires_grad, folded)
 
 
 class FilteredBackProjection(nn.Module):

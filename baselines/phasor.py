@@ -25,7 +25,7 @@ import math
 import torch
 from torch import nn
 
-from baselines.backprojection import BackProjection
+from baselines.backprojection import BackProjection, fold_reciprocal, reciprocal_grid
 from baselines.filters import morlet_band, morlet_filter, morlet_sigma, morlet_spectrum
 from baselines.geometry import (
     Scan,
@@ -93,15 +93,40 @@ class PhasorBackProjection(nn.Module):
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
         tau = tau[:, self.k0:self.k1]
-        ph = morlet_filter(tau, self.scan.delta_t, self.wavelength, self.cycles, dim=1)
+        # on a reciprocal grid the pairs are folded before the filter (both are linear, the
+        # filter acts on each trace): half the traces to filter, the real ones to fold
+        folded = reciprocal_grid(self.scan)
+        if folded:
+            tau = fold_reciprocal(tau)
         cdt = torch.complex128 if tau.dtype == torch.float64 else torch.complex64
-        v = self.bp(ph.to(cdt))  # one complex gather per term instead of two real ones
+        ph = self._filtered(tau, cdt)
+        v = self.bp(ph, folded=folded)  # one complex gather per term instead of two real ones
         # tiny floor: the magnitude's gradient is 0, not NaN, where a voxel gets no signal;
         # subtracting its root keeps a voxel without signal at exactly 0 (a zero capture
         # gives a zero volume, not a uniform 1e-19 that normalises to a full mask)
         mag2 = v.real ** 2 + v.imag ** 2
         tiny = torch.finfo(mag2.dtype).tiny
         return (torch.sqrt(mag2 + tiny) - tiny ** 0.5).to(tau.dtype)
+
+
+    def _filtered(self, tau: torch.Tensor, cdt) -> torch.Tensor:
+        """The phasor field ``(B, T, ...)`` complex: each trace filtered by the wavelet along
+        time; traces without counts in any batch item (empty scan points, the zero half of
+        folded pairs) are left out of the filter and stay zero (not under autograd)."""
+        b, t = tau.shape[:2]
+        flat = tau.reshape(b, t, -1)
+        live = None
+        if not (torch.is_grad_enabled() and tau.requires_grad):
+            live = torch.nonzero((flat != 0).any(1).any(0)).flatten()
+            if live.numel() == flat.shape[-1]:
+                live = None
+        if live is None:
+            ph = morlet_filter(flat, self.scan.delta_t, self.wavelength, self.cycles, dim=1)
+            return ph.to(cdt).reshape(tau.shape)
+        ph = torch.zeros(flat.shape, dtype=cdt, device=tau.device)
+        ph[:, :, live] = morlet_filter(flat[:, :, live], self.scan.delta_t, self.wavelength,
+                                       self.cycles, dim=1).to(cdt)
+        return ph.reshape(tau.shape)
 
 
 # ---------------------------------------------------------------------------- RSD

@@ -390,6 +390,32 @@ def test_exhaustive_bp_on_the_sensors_own_grid_folds_reciprocal_pairs(dtype, wei
         torch.testing.assert_close(bp(tau), op.A_adjoint(tau), **tol)
 
 
+def test_pf_on_a_reciprocal_grid_filters_the_folded_pairs():
+    """Phasor-field BP folds a reciprocal grid's pairs before its filter: the same image as
+    the same capture with its lasers listed in another order (nothing to fold); a BP told
+    its input is folded takes it as is, and refuses on a grid without reciprocal pairs."""
+    from baselines.backprojection import fold_reciprocal, reciprocal_grid
+    from baselines.phasor import PhasorBackProjection
+
+    grid = wall_grid(0.6, 3)
+    scan = Scan("exhaustive", grid, 0.02, 0.1, 90, grid)
+    other = Scan("exhaustive", grid, 0.02, 0.1, 90, grid.flip(0, 1))
+    assert reciprocal_grid(scan) and not reciprocal_grid(other)
+    vox = VoxelGrid(pixel_centres(0.6, 3), pixel_centres(0.6, 3),
+                    torch.linspace(0.25, 0.6, 4, dtype=torch.float64))
+    tau = torch.rand(2, *scan.transient_shape, generator=torch.Generator().manual_seed(5),
+                     dtype=torch.float64)
+    tau[:, :, 1, 1] = 0  # a laser without counts
+    a = PhasorBackProjection(scan, vox, weighting="diffuse")(tau)
+    b = PhasorBackProjection(other, vox, weighting="diffuse")(tau.flip(2, 3))
+    torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    bp = BackProjection(scan, vox)
+    torch.testing.assert_close(bp(fold_reciprocal(tau), folded=True), bp(tau),
+                               rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="folded"):
+        BackProjection(other, vox)(tau, folded=True)
+
+
 def test_exhaustive_bp_gradcheck_float64_with_folded_pairs():
     """The folded pairs' path under autograd (fresh tensors instead of its buffers)."""
     grid = wall_grid(0.6, 2)
