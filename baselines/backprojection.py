@@ -382,9 +382,9 @@ def fold_reciprocal(tau: torch.Tensor) -> torch.Tensor:
     b, t = tau.shape[:2]
     n = math.prod(tau.shape[2:4])
     m = tau.reshape(b, t, n, n)
-    folded = torch.tril(m + m.transpose(-1, -2)) - torch.diag_embed(
-        torch.diagonal(m, dim1=-2, dim2=-1))
-    return folded.reshape(tau.shape)
+    folded = m + m.transpose(-1, -2)  # one pass; then in place: the diagonal, the zeros
+    folded.diagonal(dim1=-2, dim2=-1).copy_(m.diagonal(dim1=-2, dim2=-1))
+    return folded.tril_().reshape(tau.shape)
 
 
 def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_elements: int,

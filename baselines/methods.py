@@ -18,7 +18,7 @@ from torch import nn
 
 from baselines import registry
 from baselines.geometry import RegularAxes, Scan
-from baselines.nmo import resample_lateral, to_confocal
+from baselines.nmo import NormalMoveout, resample_lateral
 
 METHODS = registry.names()
 RADIOMETRIES = ("diffuse", "retroreflective")
@@ -92,8 +92,8 @@ class Reconstructor(nn.Module):
             # accumulates along time), then the geometry of the virtual confocal scan
             self.nmo_bins = scan.bin_window(zr)
             self.nmo_scan = scan.crop(*self.nmo_bins)
-            probe = torch.zeros(1, *self.nmo_scan.transient_shape, dtype=torch.float64)
-            _, seen = to_confocal(probe, self.nmo_scan)
+            self.moveout = NormalMoveout(self.nmo_scan)  # its geometry, once
+            seen = self.moveout.scan
         self.seen_scan = seen
         self.core = entry.load_builder()(seen, zr, depth_planes=depth_planes,
                                          radiometry=radiometry, xy_upsample=self.xy_upsample,
@@ -118,8 +118,9 @@ class Reconstructor(nn.Module):
         tau = self.scan.check(tau)
         if self.nmo:
             k0, k1 = self.nmo_bins
-            conf_tau, conf = to_confocal(tau[:, k0:k1], self.nmo_scan)
-            return resample_lateral(self.core(conf_tau), conf.axes, self.scan.sensor_grid)
+            conf_tau = self.moveout(tau[:, k0:k1])
+            return resample_lateral(self.core(conf_tau), self.moveout.scan.axes,
+                                    self.scan.sensor_grid)
         return self.core(tau)
 
 

@@ -36,6 +36,50 @@ def confocal_start(t_start: float, delta_t: float, max_separation: float) -> tup
     return k, t_start - k * delta_t
 
 
+def moveout_weights(separation: torch.Tensor, n_bins: int, delta_t: float,
+                    t_start: float = 0.0, *, out_start: float | None = None,
+                    n_out: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The geometry of :func:`moveout`, which depends on the pairs' separations and the bins
+    only: ``(j, w)``, ``(P, n_out + 1)`` each, the cumulative counts at each target edge being
+    ``c[j - 1] + w (c[j] - c[j - 1])`` (``c``: a trace's cumulative counts at its mapped
+    source edges). Computed once per scan by :class:`NormalMoveout`."""
+    t = int(n_bins)
+    out_start = t_start if out_start is None else float(out_start)
+    n_out = t if n_out is None else int(n_out)
+    dev = separation.device
+    # pairs of one separation share their weights (a scanned grid has few distinct ones)
+    sep, inv = torch.unique(separation.to(dtype=torch.float64), return_inverse=True)
+    edges = t_start + torch.arange(t + 1, dtype=torch.float64, device=dev) * delta_t
+    d2 = sep ** 2
+    src = torch.sqrt((edges[None, :] ** 2 - d2[:, None]).clamp_min(0))  # (P, T + 1) mapped
+    src = torch.maximum(src, torch.full_like(src, min(out_start, t_start)))
+    out_edges = out_start + torch.arange(n_out + 1, dtype=torch.float64, device=dev) * delta_t
+    tgt = out_edges[None, :].expand(src.shape[0], -1).contiguous()
+    j = torch.searchsorted(src.contiguous(), tgt, right=True).clamp(1, t)  # (P, n_out + 1)
+    x0 = src.gather(1, j - 1)
+    x1 = src.gather(1, j)
+    w = ((tgt - x0) / (x1 - x0).clamp_min(1e-300)).clamp(0, 1)
+    w = torch.where(tgt >= src[:, -1:], torch.ones_like(w), w)
+    w = torch.where(tgt <= src[:, :1], torch.zeros_like(w), w)
+    return j[inv], w[inv]
+
+
+def apply_moveout(traces: torch.Tensor, j: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """:func:`moveout` of ``(B, P, T)`` pair-major traces with the weights of
+    :func:`moveout_weights`: ``(B, P, n_out)``, each pair's trace read along its own row
+    (contiguous gathers)."""
+    b, p = traces.shape[:2]
+    dt = torch.float64 if traces.dtype == torch.float64 else torch.float32
+    # the cumulative counts at the source edges, c[0] = 0 in front, then at j - 1 and j of
+    # each target edge: ``c`` shifted by one, read at j and j + 1
+    c = torch.nn.functional.pad(torch.cumsum(traces.to(dt), dim=2), (1, 1))  # (B, P, T + 2)
+    jj = (j - 1).to(traces.device)[None].expand(b, -1, -1)
+    c0 = c.gather(2, jj)
+    c1 = c[..., 1:].gather(2, jj)
+    cum = torch.lerp(c0, c1, w.to(device=traces.device, dtype=dt)[None])
+    return (cum[..., 1:] - cum[..., :-1]).to(traces.dtype)
+
+
 def moveout(traces: torch.Tensor, separation: torch.Tensor, delta_t: float,
             t_start: float = 0.0, *, out_start: float | None = None,
             n_out: int | None = None) -> torch.Tensor:
@@ -46,31 +90,60 @@ def moveout(traces: torch.Tensor, separation: torch.Tensor, delta_t: float,
     has ``n_out`` bins (default ``T``) of the same width from ``out_start`` (default
     ``t_start``); counts mapped before ``out_start`` are dropped.
     """
-    b, t, p = traces.shape
-    out_start = t_start if out_start is None else float(out_start)
-    n_out = t if n_out is None else int(n_out)
-    edges = t_start + torch.arange(t + 1, dtype=torch.float64, device=traces.device) * delta_t
-    d2 = separation.to(device=traces.device, dtype=torch.float64) ** 2
-    src = torch.sqrt((edges[None, :] ** 2 - d2[:, None]).clamp_min(0))  # (P, T + 1) mapped
-    src = torch.maximum(src, torch.full_like(src, min(out_start, t_start)))
-    # cumulative counts at the mapped edges, then read at the target edges
-    c = torch.cumsum(traces.to(torch.float64 if traces.dtype == torch.float64
-                               else torch.float32), dim=1)
-    c = torch.cat([torch.zeros_like(c[:, :1]), c], 1)  # (B, T + 1, P)
-    out_edges = out_start + torch.arange(n_out + 1, dtype=torch.float64,
-                                         device=traces.device) * delta_t
-    tgt = out_edges[None, :].expand(p, -1).contiguous()
-    j = torch.searchsorted(src.contiguous(), tgt, right=True).clamp(1, t)  # (P, T + 1)
-    x0 = src.gather(1, j - 1)
-    x1 = src.gather(1, j)
-    w = ((tgt - x0) / (x1 - x0).clamp_min(1e-300)).clamp(0, 1)
-    w = torch.where(tgt >= src[:, -1:], torch.ones_like(w), w)
-    w = torch.where(tgt <= src[:, :1], torch.zeros_like(w), w)
-    jt, wt = j.T, w.T.to(c.dtype)  # (n_out + 1, P)
-    c0 = c.gather(1, (jt - 1)[None].expand(b, -1, -1))
-    c1 = c.gather(1, jt[None].expand(b, -1, -1))
-    cum = c0 + wt[None] * (c1 - c0)
-    return (cum[:, 1:] - cum[:, :-1]).to(traces.dtype)
+    j, w = moveout_weights(separation.to(traces.device), traces.shape[1], delta_t, t_start,
+                           out_start=out_start, n_out=n_out)
+    return apply_moveout(traces.transpose(1, 2), j, w).transpose(1, 2)
+
+
+class NormalMoveout(torch.nn.Module):
+    """Normal moveout of one scan's captures to a virtual confocal scan (:func:`to_confocal`),
+    its geometry (the moveout's weights, the midpoints' cells) computed once.
+
+    ``forward(tau (B, T, H, W) or (B, T, Lh, Lw, H, W)) -> (B, T', H', W')``; :attr:`scan`
+    is the virtual confocal scan on the midpoint grid (its time axis starts up to a few bins
+    earlier than the capture's, ``T' >= T``: :func:`confocal_start`).
+    """
+
+    def __init__(self, scan: Scan):
+        super().__init__()
+        if scan.kind == "confocal":
+            raise ValueError("NormalMoveout: the scan is confocal already")
+        axes = scan.axes
+        if axes is None:
+            raise ValueError("sensor_grid: normal moveout needs a regular planar sensor grid")
+        self.capture_scan = scan
+        lp, sp = _pairs(scan)
+        mid = (lp + sp) / 2
+        sep = (lp - sp).norm(dim=-1)
+        k_pre, t0 = confocal_start(scan.t_start, scan.delta_t, float(sep.max()))
+        t = scan.n_bins + k_pre
+        self.j, self.w = moveout_weights(sep, scan.n_bins, scan.delta_t, scan.t_start,
+                                         out_start=t0, n_out=t)
+        hx, hy = axes.dx / 2, axes.dy / 2
+        x0, y0 = float(mid[:, 0].min()), float(mid[:, 1].min())
+        ix = torch.round((mid[:, 0] - x0) / hx).long()
+        iy = torch.round((mid[:, 1] - y0) / hy).long()
+        nw, nh = int(ix.max()) + 1, int(iy.max()) + 1
+        self.cell = iy * nw + ix
+        self.count = torch.zeros(nh * nw, dtype=torch.float64).index_add(
+            0, self.cell, torch.ones_like(self.cell, dtype=torch.float64)).clamp_min(1)
+        ys = y0 + torch.arange(nh, dtype=torch.float64) * hy
+        xs = x0 + torch.arange(nw, dtype=torch.float64) * hx
+        gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+        grid = torch.stack([gx, gy, torch.zeros_like(gx)], -1)
+        self.scan = Scan("confocal", grid, scan.delta_t, t0, t)
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        tau = self.capture_scan.check(tau)
+        b, t = tau.shape[:2]
+        traces = tau.reshape(b, t, -1).transpose(1, 2)  # (B, P, T): each pair's trace a row
+        moved = apply_moveout(traces, self.j, self.w)  # (B, P, T')
+        dev = tau.device
+        out = torch.zeros(b, self.count.numel(), moved.shape[2], dtype=tau.dtype, device=dev)
+        out = out.index_add(1, self.cell.to(dev), moved)  # (B, cells, T')
+        out = out / self.count.to(device=dev, dtype=tau.dtype)[:, None]
+        h, w = self.scan.grid_shape
+        return out.transpose(1, 2).reshape(b, moved.shape[2], h, w)
 
 
 def to_confocal(tau: torch.Tensor, scan: Scan) -> tuple[torch.Tensor, Scan]:
@@ -88,39 +161,14 @@ def to_confocal(tau: torch.Tensor, scan: Scan) -> tuple[torch.Tensor, Scan]:
     (torch.Tensor, Scan)
         ``(B, T', H', W')`` confocal transient on the midpoint grid, and its scan. Its time
         axis starts up to a few bins earlier than the capture's (``T' >= T``), so that
-        the moveout of the first bins stays inside (:func:`confocal_start`).
+        the moveout of the first bins stays inside (:func:`confocal_start`). A layer that
+        moves many captures of one scan keeps a :class:`NormalMoveout` (its geometry once).
     """
     tau = scan.check(tau)
     if scan.kind == "confocal":
         return tau, scan
-    axes = scan.axes
-    if axes is None:
-        raise ValueError("sensor_grid: normal moveout needs a regular planar sensor grid")
-    lp, sp = _pairs(scan)
-    mid = (lp + sp) / 2
-    sep = (lp - sp).norm(dim=-1)
-    b, t = tau.shape[:2]
-    traces = tau.reshape(b, t, -1)
-    k_pre, t0 = confocal_start(scan.t_start, scan.delta_t, float(sep.max()))
-    t = t + k_pre
-    moved = moveout(traces, sep, scan.delta_t, scan.t_start, out_start=t0, n_out=t)
-    hx, hy = axes.dx / 2, axes.dy / 2
-    x0, y0 = float(mid[:, 0].min()), float(mid[:, 1].min())
-    ix = torch.round((mid[:, 0] - x0) / hx).long()
-    iy = torch.round((mid[:, 1] - y0) / hy).long()
-    nw, nh = int(ix.max()) + 1, int(iy.max()) + 1
-    cell = (iy * nw + ix).to(tau.device)
-    out = torch.zeros(b, t, nh * nw, dtype=tau.dtype, device=tau.device)
-    out = out.index_add(2, cell, moved)
-    count = torch.zeros(nh * nw, dtype=tau.dtype, device=tau.device).index_add(
-        0, cell, torch.ones_like(cell, dtype=tau.dtype))
-    out = out / count.clamp_min(1)
-    ys = y0 + torch.arange(nh, dtype=torch.float64) * hy
-    xs = x0 + torch.arange(nw, dtype=torch.float64) * hx
-    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
-    grid = torch.stack([gx, gy, torch.zeros_like(gx)], -1)
-    conf = Scan("confocal", grid, scan.delta_t, t0, t)
-    return out.reshape(b, t, nh, nw), conf
+    nmo = NormalMoveout(scan)
+    return nmo(tau), nmo.scan
 
 
 def _axis_weights(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:

@@ -67,6 +67,8 @@ CASES = {
                    planes=64),
     "single32": dict(label="single-laser 32x32x256", kind="single_laser", n=32, bins=256,
                      dt=0.01, planes=32),
+    "exh16": dict(label="exhaustive 16^2x16^2x256", kind="exhaustive", n=16, bins=256,
+                  dt=0.01, planes=32),
 }
 # the skip table: a window twice as long as the default, the hidden volume known to lie in
 # z in [0.45, 0.95] m (the scene's shapes are at 0.55 and 0.85 m)
@@ -83,20 +85,32 @@ def make_capture(case: dict, seed: int = 0):
     import torch
 
     from baselines.filters import temporal_jitter
-    from nlosnet.default_scene import render_scene, scene_ground_truth
+    from nlosnet.default_scene import render_scene, render_transient, scene_ground_truth
     from nlosnet.geometry import CaptureGeometry
 
-    cfg = CaptureGeometry(kind=case["kind"], n_points=case["n"], n_bins=case["bins"],
-                        delta_t=case["dt"], laser_spot=(0.25, 0.0))
-    cap = render_scene(config=cfg, photons_per_point=None)
-    tau = temporal_jitter(torch.as_tensor(cap.transient, dtype=torch.float64)[None],
-                          cfg.delta_t)[0]
-    tau = tau * (1e4 / tau.sum(0).mean())
+    exhaustive = case["kind"] == "exhaustive"
+    # an exhaustive case scans the lasers over the sensors' own grid (a scanned grid, as
+    # the Zaragoza captures); its ground truth is the confocal geometry's of that grid
+    cfg = CaptureGeometry(kind="confocal" if exhaustive else case["kind"],
+                        n_points=case["n"], n_bins=case["bins"], delta_t=case["dt"],
+                        laser_spot=(0.25, 0.0))
+    if exhaustive:
+        from baselines import Scan
+
+        grid = cfg.template().sensor_grid_xyz
+        scan = Scan("exhaustive", torch.as_tensor(grid), cfg.delta_t, cfg.t_start, cfg.n_bins,
+                    torch.as_tensor(grid))
+        clean, laser = render_transient(scan, wall_size=cfg.wall_size), grid
+    else:
+        cap = render_scene(config=cfg, photons_per_point=None)
+        clean, grid = cap.transient, cap.sensor_grid_xyz
+        laser = np.zeros((1, 1, 3)) if cap.laser_grid_xyz is None else cap.laser_grid_xyz
+    tau = temporal_jitter(torch.as_tensor(clean, dtype=torch.float64)[None], cfg.delta_t)[0]
+    tau = tau * (1e4 / tau.sum(0).mean())  # 1e4 photons per scan point (per pair)
     g = torch.Generator().manual_seed(seed)
     noisy = torch.poisson(tau, generator=g).numpy().astype(np.float32)
     depth, mask, albedo = scene_ground_truth(config=cfg)
-    laser = np.zeros((1, 1, 3)) if cap.laser_grid_xyz is None else cap.laser_grid_xyz
-    return dict(transient=noisy, grid=cap.sensor_grid_xyz, laser=laser, kind=case["kind"],
+    return dict(transient=noisy, grid=grid, laser=laser, kind=case["kind"],
                 delta_t=cfg.delta_t, t_start=cfg.t_start, depth=depth, mask=mask,
                 albedo=albedo)
 
@@ -211,7 +225,8 @@ def run_ytal(py: str, npz: str, case: dict, methods, repeats: int) -> dict:
     spacing = float(z["grid"][0, 1, 0] - z["grid"][0, 0, 0])
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "ytal_input.npz")
-        np.savez(path, H=z["transient"], grid=z["grid"], delta_t=z["delta_t"],
+        extra = {"laser": z["laser"]} if str(z["kind"]) == "exhaustive" else {}
+        np.savez(path, H=z["transient"], grid=z["grid"], delta_t=z["delta_t"], **extra,
                  t_start=z["t_start"], zmin=Z_RANGE[0], zmax=Z_RANGE[1],
                  planes=case["planes"], wavelength=2 * spacing, cycles=4.0)
         cmd = [py, str(HERE / "ytal_driver.py"), path, "--methods", *methods,
@@ -277,10 +292,11 @@ def main() -> int:
                 rows.append((key, method, variant, r))
                 print(f"  {case['label']:24s} {method:4s} {variant:8s} "
                       f"total {fmt(r.get('total'))} s", file=sys.stderr, flush=True)
-            if args.ytal_python and key in ("conf32", "conf64"):
-                want = ["bp", "fbp", "pf", "fk"] if key == "conf32" else ["pf", "fk"]
+            if args.ytal_python and key in ("conf32", "conf64", "exh16"):
+                want = {"conf32": ["bp", "fbp", "pf", "fk"], "conf64": ["pf", "fk"],
+                        "exh16": ["bp", "fbp"]}[key]
                 ytal[key] = run_ytal(args.ytal_python, npz[key], case, want,
-                                     args.ytal_repeats if key == "conf32" else 1)
+                                     1 if key == "conf64" else args.ytal_repeats)
         skip_rows = []
         if not args.no_skip_table:
             path = os.path.join(tmp, "skip.npz")

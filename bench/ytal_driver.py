@@ -22,18 +22,29 @@ import numpy as np
 
 
 def write_ytal_file(path: str, z: dict) -> None:
+    """Confocal ``H (T, H, W)``, or exhaustive ``H (T, Lh, Lw, H, W)`` with ``laser (Lh, Lw,
+    3)``, in our wall frame (rows along y) -> y-tal's ``T_Sx_Sy`` / ``T_Lx_Ly_Sx_Sy``."""
     import h5py
 
-    H = np.ascontiguousarray(z["H"].transpose(0, 2, 1))  # (T, Sx, Sy)
+    exhaustive = "laser" in z
+    if exhaustive:
+        H = np.ascontiguousarray(z["H"].transpose(0, 2, 1, 4, 3))  # (T, Lx, Ly, Sx, Sy)
+        lgrid = np.ascontiguousarray(z["laser"].transpose(1, 0, 2))  # (Lx, Ly, 3)
+    else:
+        H = np.ascontiguousarray(z["H"].transpose(0, 2, 1))  # (T, Sx, Sy)
     grid = np.ascontiguousarray(z["grid"].transpose(1, 0, 2))  # (Sx, Sy, 3)
+    if not exhaustive:
+        lgrid = grid
     normals = np.zeros_like(grid)
     normals[..., 2] = 1.0
+    lnormals = np.zeros_like(lgrid)
+    lnormals[..., 2] = 1.0
     with h5py.File(path, "w") as f:
         f["H"] = H.astype(np.float32)
         f["sensor_grid_xyz"] = grid
         f["sensor_grid_normals"] = normals
-        f["laser_grid_xyz"] = grid
-        f["laser_grid_normals"] = normals
+        f["laser_grid_xyz"] = lgrid
+        f["laser_grid_normals"] = lnormals
         f["sensor_xyz"] = np.array([0.0, 0.0, 0.5])
         f["laser_xyz"] = np.array([0.0, 0.0, 0.5])
         f["delta_t"] = np.float32(z["delta_t"])
@@ -43,7 +54,7 @@ def write_ytal_file(path: str, z: dict) -> None:
         dt = h5py.enum_dtype({"UNKNOWN": 0, "T_Sx_Sy": 1, "T_Lx_Ly_Sx_Sy": 2, "T_Si": 3,
                               "T_Li_Si": 4}, basetype="i")
         ds = f.create_dataset("H_format", (1,), dtype=dt)
-        ds[0] = 1
+        ds[0] = 2 if exhaustive else 1
         f["sensor_grid_format"] = 2
         f["laser_grid_format"] = 2
 

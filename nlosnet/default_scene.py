@@ -46,6 +46,41 @@ def scene_ground_truth(rects=DEFAULT_SCENE, config: CaptureGeometry = DEFAULT_GE
     return depth.astype(np.float32), mask, albedo.astype(np.float32)
 
 
+def render_transient(scan, rects=DEFAULT_SCENE, wall_size: float = DEFAULT_GEOMETRY.wall_size,
+                     samples_per_m: int = 64, dtype="float64") -> np.ndarray:
+    """The noise-free transient ``scan.transient_shape`` (float64, the operator's units) of
+    rectangles parallel to the wall, rendered on any :class:`baselines.Scan` (confocal,
+    single-laser or exhaustive) with the three-bounce forward model: each rectangle sampled
+    by point voxels ``1 / samples_per_m`` apart over the ``wall_size`` region, wall and
+    surface cosines on (:func:`render_scene`, which adds a capture around it)."""
+    import torch
+
+    from baselines import ThreeBounceOperator, VoxelGrid
+
+    n_xy = int(round(wall_size * samples_per_m))
+    zs = sorted({r[4] for r in rects})
+    # one voxel plane per rectangle depth, a fine (x, y) grid over the wall region
+    vox = VoxelGrid(
+        x=torch.as_tensor(pixel_centres(wall_size, n_xy)),
+        y=torch.as_tensor(pixel_centres(wall_size, n_xy)),
+        z=torch.as_tensor(np.array(zs, dtype=np.float64)),
+    )
+    cell = (wall_size / n_xy) ** 2
+    rho = np.zeros(vox.shape)
+    vx, vy = vox.x.numpy(), vox.y.numpy()
+    gy, gx = np.meshgrid(vy, vx, indexing="ij")
+    covered = np.zeros(gx.shape, bool)
+    for x0, x1, y0, y1, z, a in sorted(rects, key=lambda r: r[4]):
+        inside = (gx >= x0) & (gx < x1) & (gy >= y0) & (gy < y1) & ~covered
+        rho[zs.index(z)][inside] = a * cell
+        covered |= inside
+    normals = torch.zeros(*vox.shape, 3, dtype=torch.float64)
+    normals[..., 2] = -1.0
+    op = ThreeBounceOperator(scan, vox, wall_cosines=True, voxel_normals=normals)
+    with torch.no_grad():
+        return op.A(torch.as_tensor(rho, dtype=getattr(torch, dtype))[None])[0].double().numpy()
+
+
 def render_scene(rects=DEFAULT_SCENE, config: CaptureGeometry = DEFAULT_GEOMETRY,
                  samples_per_m: int = 64, photons_per_point: float | None = 1e4,
                  dtype="float64") -> Capture:
@@ -70,36 +105,10 @@ def render_scene(rects=DEFAULT_SCENE, config: CaptureGeometry = DEFAULT_GEOMETRY
     Capture
         The noise-free transient (float32), with the scene in ``metadata['scene']``.
     """
-    import torch
-
-    from baselines import ThreeBounceOperator, VoxelGrid
-
     half = config.wall_size / 2
     n_xy = int(round(config.wall_size * samples_per_m))
-    zs = sorted({r[4] for r in rects})
-    # one voxel plane per rectangle depth, a fine (x, y) grid over the wall region
-    vox = VoxelGrid(
-        x=torch.as_tensor(pixel_centres(config.wall_size, n_xy)),
-        y=torch.as_tensor(pixel_centres(config.wall_size, n_xy)),
-        z=torch.as_tensor(np.array(zs, dtype=np.float64)),
-    )
-    cell = (config.wall_size / n_xy) ** 2
-    rho = np.zeros(vox.shape)
-    vx, vy = vox.x.numpy(), vox.y.numpy()
-    gy, gx = np.meshgrid(vy, vx, indexing="ij")
-    covered = np.zeros(gx.shape, bool)
-    for x0, x1, y0, y1, z, a in sorted(rects, key=lambda r: r[4]):
-        inside = (gx >= x0) & (gx < x1) & (gy >= y0) & (gy < y1) & ~covered
-        rho[zs.index(z)][inside] = a * cell
-        covered |= inside
-    normals = torch.zeros(*vox.shape, 3, dtype=torch.float64)
-    normals[..., 2] = -1.0
     tmpl = config.template()
-    op = ThreeBounceOperator(tmpl.to_scan(), vox, wall_cosines=True,
-                             voxel_normals=normals)
-    tdtype = getattr(torch, dtype)
-    with torch.no_grad():
-        y = op.A(torch.as_tensor(rho, dtype=tdtype)[None])[0].double().numpy()
+    y = render_transient(tmpl.to_scan(), rects, config.wall_size, samples_per_m, dtype)
     scale = 1.0
     if photons_per_point is not None:
         per_point = y.sum(axis=0).mean()
