@@ -207,18 +207,19 @@ def _pair_traces(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
     return out
 
 
-LEGS_CACHED = 1 << 26  # sensor x voxel terms up to which a plan keeps the sensors' legs
+LEGS_CACHED = 1 << 25  # sensor x voxel terms up to which a plan keeps the sensors' legs
 
 
-def _sensor_legs(plan: _Plan, rows: torch.Tensor, dtype):
+def _sensor_legs(plan: _Plan, rows: torch.Tensor, dtype, keep: bool = True):
     """``(sensor leg / delta_t, weight factor or None)`` of the sensors ``rows`` (flattened
     indices, ascending) to every voxel, ``(len(rows), V)`` each: float64 paths (bins to the bin),
-    weights in ``dtype``. Up to :data:`LEGS_CACHED` terms the plan keeps every sensor's
-    (12 bytes a term in float32) and a run of consecutive sensors is a view of them."""
+    weights in ``dtype``. With ``keep`` (several lasers: every laser reads them again) and up
+    to :data:`LEGS_CACHED` terms the plan keeps every sensor's (12 bytes a term in float32)
+    and a run of consecutive sensors is a view of them."""
     h, w = plan.scan.grid_shape
     n_s, n_vox = h * w, math.prod(plan.shape)
     key = str(dtype)
-    if key not in plan._legs and n_s * n_vox <= LEGS_CACHED:
+    if keep and key not in plan._legs and n_s * n_vox <= LEGS_CACHED:
         plan._legs[key] = _sensor_legs_of(plan, torch.arange(n_s, device=rows.device), dtype)
     if key not in plan._legs:
         return _sensor_legs_of(plan, rows, dtype)
@@ -229,13 +230,20 @@ def _sensor_legs(plan: _Plan, rows: torch.Tensor, dtype):
     return a_s[rows], None if g_s is None else g_s[rows]
 
 
+def _leg_weight(r: torch.Tensor, plan: _Plan) -> torch.Tensor:
+    """One leg's factor ``r^a (r / z)^c`` of the weight (:func:`_weight_powers`: ``a`` in
+    {-2, 0, 1, 2}, ``c`` in {0, 1}), as products rather than powers."""
+    a, c = plan.a, plan.c
+    g = {2.0: lambda: r * r, 1.0: lambda: r, -2.0: lambda: 1.0 / (r * r),
+         0.0: lambda: torch.ones_like(r)}[a]() if a in (2.0, 1.0, -2.0, 0.0) else r ** a
+    return g * (r / plan.z_v) if c == 1.0 else (g * (r / plan.z_v) ** c if c else g)
+
+
 def _sensor_legs_of(plan: _Plan, rows: torch.Tensor, dtype):
     h, w = plan.scan.grid_shape
     j = h * w - 1 - rows  # the lattice tables' flipped sensor order
     r = plan.view(plan.r_s)[j // w, j % w].reshape(rows.numel(), -1)
-    g = None
-    if plan.a != 0 or plan.c != 0:
-        g = (r ** plan.a * (r / plan.z_v) ** plan.c).to(dtype)
+    g = _leg_weight(r, plan).to(dtype) if plan.a != 0 or plan.c != 0 else None
     return r / plan.scan.delta_t, g
 
 
@@ -286,7 +294,7 @@ def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
         for i in range(0, idx.numel(), rows):
             part = idx[i:i + rows]
             m = part.numel()
-            a_s, g_s = _sensor_legs(plan, part, traces.real.dtype)
+            a_s, g_s = _sensor_legs(plan, part, traces.real.dtype, n_l > 1)
             k = kf[:m]
             torch.add(a_s, lead, out=k)
             if not plan.inside:
@@ -305,7 +313,7 @@ def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
                 vals = vals * g_s if grad else vals.mul_(g_s)
             acc = acc + vals.sum(1) if grad else acc.add_(vals.sum(1))
         if plan.a != 0 or plan.c != 0:
-            f_l = (r_l ** plan.a * (r_l / plan.z_v) ** plan.c).to(traces.real.dtype)
+            f_l = _leg_weight(r_l, plan).to(traces.real.dtype)
             acc = acc * f_l if grad else acc.mul_(f_l)
         out = out + acc if grad else out.add_(acc)
     return out
