@@ -15,7 +15,9 @@ sampled at 1e4 photons per scan point (seed 0), at the standard sizes:
 - confocal 64 x 64 x 512 (5 mm bins), 64 planes;
 - single-laser 32 x 32 x 256 (laser 0.25 m right of the wall centre), 32 planes. Normal
   moveout (lct, f-k) images only the region under the laser-sensor midpoints (the half of
-  the wall around the laser): the true shapes outside it count as depth error.
+  the wall around the laser): the true shapes outside it count as depth error;
+- exhaustive 16 x 16 lasers x 16 x 16 sensors x 256 bins (``exh16``: the lasers scanned over
+  the sensors' own grid, 1e4 photons per pair), 32 planes; y-tal's bp and fbp beside it.
 
 Each measurement runs in its own process (so peak memory is that method's). Per repeat the
 method is built, run once and run again: ``build`` is the median time to build it (most
@@ -30,7 +32,9 @@ time crop off (``baselines.geometry.time_crop(False)``) on a 32 x 32 x 512 captu
 same scene whose hidden volume is known to lie in z in [0.45, 0.95] m (the window is longer
 than the volume needs, as in the Stanford captures), and bp with half the scan points empty
 without and with skipping them; for bp and fbp also voxels over the volume only against
-every depth the window reaches. With ``--ytal-python`` (an interpreter with y-tal 0.20 and
+every depth the window reaches; for bp and pf on the exhaustive case (when it runs) the
+reciprocal pairs folded against the same capture with its lasers listed in reverse order
+(nothing to fold). With ``--ytal-python`` (an interpreter with y-tal 0.20 and
 pyfftw) y-tal runs on the same captures and the table gives our speed-up over y-tal's
 nearest method (its ``pf`` is RSD, its ``fbp`` Morlet-filtered BP; lct is compared with its
 f-k). y-tal is not a dependency: ``python3.11 -m venv /tmp/ytal && /tmp/ytal/bin/pip
@@ -159,8 +163,12 @@ def child(spec: dict) -> dict:
         tau = tau.clone()
         tau[..., : tau.shape[-1] // 2] = 0
     kind = str(z["kind"])
+    laser = None if kind == "confocal" else torch.as_tensor(z["laser"])
+    if spec.get("unfolded"):  # the same capture, its lasers listed in reverse order: no
+        # reciprocal pairs to fold (baselines.backprojection.reciprocal_grid)
+        laser, tau = laser.flip(0, 1), tau.flip(2, 3)
     scan = Scan(kind, torch.as_tensor(z["grid"]), float(z["delta_t"]), float(z["t_start"]),
-                tau.shape[1], None if kind == "confocal" else torch.as_tensor(z["laser"]))
+                tau.shape[1], laser)
     opts = dict(spec.get("options", {}))
     planes = spec.get("planes") if spec["method"] in ("bp", "fbp", "pf", "rsd") else None
     # the method's module imported before timing (its builder is loaded on first use): an
@@ -267,7 +275,7 @@ def main() -> int:
         return 0
     if args.quick:
         args.repeats = 2
-        args.cases = [c for c in args.cases if c != "conf64"]
+        args.cases = [c for c in args.cases if c not in ("conf64", "exh16")]
     import torch
 
     print(f"# bench_baselines: torch {torch.__version__}, {args.threads} threads, "
@@ -323,6 +331,11 @@ def main() -> int:
                 on = run_child(spec)
                 off = run_child({**spec, "options": {"skip_empty": False}})
                 skip_rows.append(("bp: half the scan empty", on, off))
+            for method in [m for m in ("bp", "pf") if m in args.methods and "exh16" in npz]:
+                spec = dict(npz=npz["exh16"], method=method, repeats=max(3, args.repeats // 2),
+                            threads=args.threads, planes=CASES["exh16"]["planes"])
+                on, off = run_child(spec), run_child({**spec, "unfolded": True})
+                skip_rows.append((f"{method}: reciprocal pairs", on, off))
 
     # ------------------------------------------------------------------ tables
     print()
@@ -372,7 +385,8 @@ def main() -> int:
     if skip_rows:
         print()
         print("## What the skips save (time crop: confocal 32x32x512, volume z in "
-              "[0.45, 0.95] m; empty points: confocal 32x32x256; total time)")
+              "[0.45, 0.95] m; empty points: confocal 32x32x256; reciprocal pairs: "
+              "exhaustive 16^2x16^2x256; total time)")
         print(f"| {'skip':24s} | {'on s':>7s} | {'off s':>7s} | {'saved':>6s} | "
               f"{'mem on':>6s} | {'mem off':>7s} | {'RMSE on':>7s} | {'RMSE off':>8s} |")
         print("|" + "|".join("-" * (w + 2) for w in (24, 7, 7, 6, 6, 7, 7, 8)) + "|")
