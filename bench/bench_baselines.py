@@ -152,7 +152,6 @@ def child(spec: dict) -> dict:
     import torch
 
     from baselines.geometry import Scan, time_crop
-    from baselines.maps import volume_maps
     from baselines.methods import Reconstructor
     from baselines.nmo import resample_lateral
 
@@ -202,20 +201,29 @@ def child(spec: dict) -> dict:
     peak = _peak_mb() - base
     if rec.output_axes is not None and vol.shape[-2:] != scan.grid_shape:
         vol = resample_lateral(vol, rec.output_axes, scan.sensor_grid)
-    maps = volume_maps(vol, rec.z, 0.25)
-    d = maps.depth[0].double().numpy()
-    a = maps.albedo[0].double().numpy()
-    gt_m = z["mask"].astype(bool)
-    rmse = float(np.sqrt(np.mean((d[gt_m] - z["depth"][gt_m]) ** 2))) * 1000
-    g = z["albedo"] / z["albedo"].max()
-    s = float((a * g).sum() / max((a * a).sum(), 1e-30))
-    mse = float(np.mean((s * a - g) ** 2))
-    psnr = 10 * math.log10(1.0 / max(mse, 1e-30))
+    rmse, psnr = errors(vol, rec.z, z)
     return dict(build=statistics.median(builds), run=statistics.median(layer),
                 total=statistics.median([b + r for b, r in zip(builds, runs, strict=True)]),
                 first=first,
                 mem=peak, rmse_mm=rmse, psnr=psnr, shape=list(vol.shape),
                 planes=int(rec.z.numel()))
+
+
+def errors(vol, z, truth: dict) -> tuple[float, float]:
+    """``(depth RMSE mm on the true mask, albedo PSNR dB after a least-squares scale)`` of a
+    ``(1, Z, H, W)`` volume on depths ``z`` (its maps: :func:`baselines.maps.volume_maps`,
+    mask at 0.25 of the peak), against the capture's ground truth."""
+    from baselines.maps import volume_maps
+
+    maps = volume_maps(vol, z, 0.25)
+    d = maps.depth[0].double().numpy()
+    a = maps.albedo[0].double().numpy()
+    gt_m = truth["mask"].astype(bool)
+    rmse = float(np.sqrt(np.mean((d[gt_m] - truth["depth"][gt_m]) ** 2))) * 1000
+    g = truth["albedo"] / truth["albedo"].max()
+    s = float((a * g).sum() / max((a * a).sum(), 1e-30))
+    mse = float(np.mean((s * a - g) ** 2))
+    return rmse, 10 * math.log10(1.0 / max(mse, 1e-30))
 
 
 def run_child(spec: dict) -> dict:
@@ -237,13 +245,22 @@ def run_ytal(py: str, npz: str, case: dict, methods, repeats: int) -> dict:
         np.savez(path, H=z["transient"], grid=z["grid"], delta_t=z["delta_t"], **extra,
                  t_start=z["t_start"], zmin=Z_RANGE[0], zmax=Z_RANGE[1],
                  planes=case["planes"], wavelength=2 * spacing, cycles=4.0)
+        vols = os.path.join(tmp, "ytal_volumes.npz")
         cmd = [py, str(HERE / "ytal_driver.py"), path, "--methods", *methods,
-               "--repeats", str(repeats)]
+               "--repeats", str(repeats), "--volumes", vols]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
-    if proc.returncode != 0:
-        msg = proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed"
-        return {m: {"error": msg} for m in methods}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+        if proc.returncode != 0:
+            msg = proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed"
+            return {m: {"error": msg} for m in methods}
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+        if os.path.exists(vols):  # y-tal's errors, measured as ours are
+            import torch
+
+            v = dict(np.load(vols))
+            zs = torch.as_tensor(v.pop("z"))
+            for m, vol in v.items():
+                out[m]["rmse_mm"], out[m]["psnr"] = errors(torch.as_tensor(vol)[None], zs, z)
+    return out
 
 
 # ---------------------------------------------------------------------------- main
@@ -361,8 +378,9 @@ def main() -> int:
         print()
         print("## Against y-tal 0.20 on the same captures (total time, s)")
         print(f"| {'capture':24s} | {'method':6s} | {'ours':>7s} | {'y-tal':14s} | "
-              f"{'y-tal s':>8s} | {'speed-up':>8s} | {'needed':>6s} |")
-        print("|" + "|".join("-" * (w + 2) for w in (24, 6, 7, 14, 8, 8, 6)) + "|")
+              f"{'y-tal s':>8s} | {'speed-up':>8s} | {'needed':>6s} | {'RMSE mm':>7s} | "
+              f"{'y-tal RMSE':>10s} |")
+        print("|" + "|".join("-" * (w + 2) for w in (24, 6, 7, 14, 8, 8, 6, 7, 10)) + "|")
         for key, yt in ytal.items():
             for k2, method, variant, r in rows:
                 if k2 != key or variant or "error" in r:
@@ -376,9 +394,11 @@ def main() -> int:
                     ys = statistics.median(entry["times"])
                     up = ys / r["total"]
                     print(f"| {CASES[key]['label']:24s} | {method:6s} | {r['total']:7.3f} | "
-                          f"{ym:14s} | {ys:8.2f} | {up:7.0f}x | {need:5d}x |")
+                          f"{ym:14s} | {ys:8.2f} | {up:7.0f}x | {need:5d}x | "
+                          f"{fmt(r['rmse_mm'], '7.1f')} | {fmt(entry.get('rmse_mm'), '10.1f')} |")
                     results["ytal"].setdefault(key, {})[method] = dict(
-                        ytal_method=ym, ytal_s=ys, ours_s=r["total"], speedup=up)
+                        ytal_method=ym, ytal_s=ys, ours_s=r["total"], speedup=up,
+                        ytal_rmse_mm=entry.get("rmse_mm"), ytal_psnr=entry.get("psnr"))
                 else:
                     print(f"| {CASES[key]['label']:24s} | {method:6s} | {r['total']:7.3f} | "
                           f"{ym:14s} | error: {entry.get('error', '')[:60]}")

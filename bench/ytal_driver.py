@@ -6,7 +6,8 @@ Called by ``bench/bench_baselines.py --ytal-python PY``; not imported by nlosnet
 it as a y-tal HDF5 file, and prints one JSON object: ``{method: {"times": [...], "error":
 msg}}`` with wall times of ``solve`` (setup included) per repeat.
 
-Usage: ``PY bench/ytal_driver.py CAPTURE.npz --methods bp fbp pf fk --repeats 2``
+Usage: ``PY bench/ytal_driver.py CAPTURE.npz --methods bp fbp pf fk --repeats 2
+[--volumes OUT.npz]`` (each method's ``|volume|`` on the given depths, for its errors)
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ def main() -> int:
     ap.add_argument("capture")
     ap.add_argument("--methods", nargs="+", default=["bp", "fbp", "pf", "fk"])
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--volumes", help="also write each method's last volume, as |volume| "
+                    "(Z, H, W) in our wall frame, and the depths, to this .npz")
     args = ap.parse_args()
     import tal
     from tal.enums import CameraSystem
@@ -101,7 +104,7 @@ def main() -> int:
             return tal.reconstruct.fk.solve(data)
         raise ValueError(method)
 
-    out = {}
+    out, volumes = {}, {"z": depths}
     for method in args.methods:
         times, err = [], None
         for _ in range(args.repeats):
@@ -117,8 +120,13 @@ def main() -> int:
             entry["error"] = err
         else:
             entry["shape"] = list(np.shape(vol))
+            sx, sy = z["grid"].shape[1], z["grid"].shape[0]
+            if np.shape(vol) == (sx, sy, planes):  # on our volume: (Sx, Sy, Z) -> (Z, H, W)
+                volumes[method] = np.abs(np.asarray(vol)).transpose(2, 1, 0)
         out[method] = entry
         print(f"ytal {method}: {times} {err or ''}", file=sys.stderr, flush=True)
+    if args.volumes:
+        np.savez(args.volumes, **volumes)
     print(json.dumps(out))
     return 0
 
