@@ -43,6 +43,7 @@ import torch
 from torch import nn
 
 from baselines.geometry import Scan, VoxelGrid, time_crop, time_crop_enabled, voxels_for
+from baselines.progress import report
 
 WEIGHTINGS = ("none", "diffuse", "retroreflective", "adjoint")
 
@@ -316,6 +317,8 @@ def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
             f_l = _leg_weight(r_l, plan).to(traces.real.dtype)
             acc = acc * f_l if grad else acc.mul_(f_l)
         out = out + acc if grad else out.add_(acc)
+        if n_l > 1:
+            report(li + 1, n_l, "lasers back-projected")
     return out
 
 
@@ -367,9 +370,11 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool,
     for li in range(lh * lw):
         block = tau[:, :, li // lw, li % lw]
         if skip and not bool((block != 0).any()):
+            report(li + 1, lh * lw, "lasers back-projected")
             continue
         part = fn(block, plan, lasers[li], chunk_elements, skip)
         out = part if out is None else out + part
+        report(li + 1, lh * lw, "lasers back-projected")
     if out is None:
         out = torch.zeros(tau.shape[0], *plan.shape, dtype=tau.dtype, device=tau.device)
     return out

@@ -369,9 +369,24 @@ def cmd_reconstruct(args) -> int:
     warning = moveout_warning(cap, method)
     if warning:
         log.warning("%s", warning)
-    res = reconstruct_capture(cap, method, zmin=args.zmin, zmax=args.zmax,
-                              depth_planes=args.depth_planes, dtype=args.dtype,
-                              mask_fraction=args.mask_fraction, **opts)
+    from baselines.progress import progress_hook
+    from nlosnet.infer import progress_bar
+
+    bars: dict = {}  # a bar per kind of block a method reports (the lasers of a BP)
+
+    def shown(done: int, total: int, what: str) -> None:
+        if what not in bars:
+            bars[what] = progress_bar(total, progress_wanted(args), what)
+        bars[what].update(1)
+
+    try:
+        with progress_hook(shown):
+            res = reconstruct_capture(cap, method, zmin=args.zmin, zmax=args.zmax,
+                                      depth_planes=args.depth_planes, dtype=args.dtype,
+                                      mask_fraction=args.mask_fraction, **opts)
+    finally:
+        for bar in bars.values():
+            bar.close()
     extra = {"capture": Path(args.capture).name,
              "capture_format": cap.metadata.get("format"), "run": run,
              "method_chosen": "default: " + reason if reason else "--method"}
@@ -536,6 +551,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write a figure (front, top, depth) beside --out, as OUT.png")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an --out (or its .png) that holds another run's result")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (a back-projection over an exhaustive capture's "
+                        "lasers shows one when stderr is a terminal)")
     p.set_defaults(func=cmd_reconstruct)
 
     p = sub.add_parser("export", help="export a trained model to ONNX (needs torch, onnx)",

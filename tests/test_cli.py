@@ -227,3 +227,41 @@ def test_reconstruct_errors_are_one_clear_line(files, tmp_path):
                "--zmax", "0.3", "--out", out)
     assert proc.returncode == 2 and "zmin" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("shown", [True, False])
+def test_reconstruct_shows_the_lasers_of_an_exhaustive_capture(tmp_path, monkeypatch, capsys,
+                                                               shown):
+    """A back-projection over an exhaustive capture's lasers reports each one
+    (:mod:`baselines.progress`); ``nlosnet reconstruct`` draws them as a bar on stderr
+    (where stderr is a terminal: forced here) unless ``--no-progress``."""
+    import nlosnet.cli as cli
+
+    src = tmp_path / "exh.h5"
+    cap = small_capture("exhaustive")
+    write_capture(src, cap)
+    monkeypatch.setattr(cli, "progress_wanted", lambda args: not args.no_progress)
+    argv = ["reconstruct", str(src), "--method", "bp", "--out", str(tmp_path / "r.h5")]
+    assert cli.main(argv + ([] if shown else ["--no-progress"])) == 0
+    err = capsys.readouterr().err
+    n = int(np.prod(cap.laser_grid_xyz.shape[:2]))
+    assert ("lasers back-projected: 100%" in err and f"{n}/{n}" in err) is shown
+
+
+def test_back_projection_reports_each_laser_to_a_listener():
+    import torch
+
+    from baselines.backprojection import backproject
+    from baselines.geometry import VoxelGrid
+    from baselines.progress import progress_hook
+
+    cap = small_capture("exhaustive", dtype=np.float64)
+    scan = cap.to_scan()
+    vox = VoxelGrid.regular((-0.3, 0.3), (-0.2, 0.2), (0.3, 0.6), (3, 3, 3))
+    seen = []
+    with progress_hook(lambda done, total, what: seen.append((done, total, what))):
+        backproject(torch.as_tensor(cap.transient)[None], scan, vox)
+    n = int(np.prod(cap.laser_grid_xyz.shape[:2]))
+    assert [d for d, _, _ in seen] == list(range(1, n + 1))
+    assert {(t, w) for _, t, w in seen} == {(n, "lasers back-projected")}
+    backproject(torch.as_tensor(cap.transient)[None], scan, vox)  # nobody listening: fine
