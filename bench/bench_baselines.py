@@ -15,7 +15,8 @@ sampled at 1e4 photons per scan point (seed 0), at the standard sizes:
 - confocal 64 x 64 x 512 (5 mm bins), 64 planes;
 - single-laser 32 x 32 x 256 (laser 0.25 m right of the wall centre), 32 planes. Normal
   moveout (lct, f-k) images only the region under the laser-sensor midpoints (the half of
-  the wall around the laser): the true shapes outside it count as depth error;
+  the wall around the laser): the true shapes outside it count as depth error; y-tal's bp
+  and fbp beside it;
 - exhaustive 16 x 16 lasers x 16 x 16 sensors x 256 bins (``exh16``: the lasers scanned over
   the sensors' own grid, 1e4 photons per pair), 32 planes; y-tal's bp and fbp beside it.
 
@@ -241,7 +242,7 @@ def run_ytal(py: str, npz: str, case: dict, methods, repeats: int) -> dict:
     spacing = float(z["grid"][0, 1, 0] - z["grid"][0, 0, 0])
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "ytal_input.npz")
-        extra = {"laser": z["laser"]} if str(z["kind"]) == "exhaustive" else {}
+        extra = {"laser": z["laser"]} if str(z["kind"]) != "confocal" else {}
         np.savez(path, H=z["transient"], grid=z["grid"], delta_t=z["delta_t"], **extra,
                  t_start=z["t_start"], zmin=Z_RANGE[0], zmax=Z_RANGE[1],
                  planes=case["planes"], wavelength=2 * spacing, cycles=4.0)
@@ -317,9 +318,9 @@ def main() -> int:
                 rows.append((key, method, variant, r))
                 print(f"  {case['label']:24s} {method:4s} {variant:8s} "
                       f"total {fmt(r.get('total'))} s", file=sys.stderr, flush=True)
-            if args.ytal_python and key in ("conf32", "conf64", "exh16"):
+            if args.ytal_python and key in ("conf32", "conf64", "single32", "exh16"):
                 want = {"conf32": ["bp", "fbp", "pf", "fk"], "conf64": ["pf", "fk"],
-                        "exh16": ["bp", "fbp"]}[key]
+                        "single32": ["bp", "fbp"], "exh16": ["bp", "fbp"]}[key]
                 ytal[key] = run_ytal(args.ytal_python, npz[key], case, want,
                                      1 if key == "conf64" else args.ytal_repeats)
         skip_rows = []

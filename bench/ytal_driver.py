@@ -23,19 +23,20 @@ import numpy as np
 
 
 def write_ytal_file(path: str, z: dict) -> None:
-    """Confocal ``H (T, H, W)``, or exhaustive ``H (T, Lh, Lw, H, W)`` with ``laser (Lh, Lw,
-    3)``, in our wall frame (rows along y) -> y-tal's ``T_Sx_Sy`` / ``T_Lx_Ly_Sx_Sy``."""
+    """Confocal ``H (T, H, W)``, single-laser ``H (T, H, W)`` with ``laser (1, 1, 3)``, or
+    exhaustive ``H (T, Lh, Lw, H, W)`` with ``laser (Lh, Lw, 3)``, in our wall frame (rows
+    along y) -> y-tal's ``T_Sx_Sy`` / ``T_Lx_Ly_Sx_Sy``."""
     import h5py
 
-    exhaustive = "laser" in z
+    exhaustive = z["H"].ndim == 5
     if exhaustive:
         H = np.ascontiguousarray(z["H"].transpose(0, 2, 1, 4, 3))  # (T, Lx, Ly, Sx, Sy)
         lgrid = np.ascontiguousarray(z["laser"].transpose(1, 0, 2))  # (Lx, Ly, 3)
     else:
         H = np.ascontiguousarray(z["H"].transpose(0, 2, 1))  # (T, Sx, Sy)
     grid = np.ascontiguousarray(z["grid"].transpose(1, 0, 2))  # (Sx, Sy, 3)
-    if not exhaustive:
-        lgrid = grid
+    if not exhaustive:  # confocal (the laser on every sensor spot) or one laser (1, 1, 3)
+        lgrid = np.ascontiguousarray(z["laser"].transpose(1, 0, 2)) if "laser" in z else grid
     normals = np.zeros_like(grid)
     normals[..., 2] = 1.0
     lnormals = np.zeros_like(lgrid)
