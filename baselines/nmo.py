@@ -51,11 +51,11 @@ def moveout_weights(separation: torch.Tensor, n_bins: int, delta_t: float,
     sep, inv = torch.unique(separation.to(dtype=torch.float64), return_inverse=True)
     edges = t_start + torch.arange(t + 1, dtype=torch.float64, device=dev) * delta_t
     d2 = sep ** 2
-    src = torch.sqrt((edges[None, :] ** 2 - d2[:, None]).clamp_min(0))  # (P, T + 1) mapped
+    src = torch.sqrt((edges[None, :] ** 2 - d2[:, None]).clamp_min(0))  # (U, T + 1) mapped
     src = torch.maximum(src, torch.full_like(src, min(out_start, t_start)))
     out_edges = out_start + torch.arange(n_out + 1, dtype=torch.float64, device=dev) * delta_t
     tgt = out_edges[None, :].expand(src.shape[0], -1).contiguous()
-    j = torch.searchsorted(src.contiguous(), tgt, right=True).clamp(1, t)  # (P, n_out + 1)
+    j = torch.searchsorted(src.contiguous(), tgt, right=True).clamp(1, t)  # (U, n_out + 1)
     x0 = src.gather(1, j - 1)
     x1 = src.gather(1, j)
     w = ((tgt - x0) / (x1 - x0).clamp_min(1e-300)).clamp(0, 1)
@@ -70,9 +70,9 @@ def apply_moveout(traces: torch.Tensor, j: torch.Tensor, w: torch.Tensor) -> tor
     (contiguous gathers)."""
     b, p = traces.shape[:2]
     dt = torch.float64 if traces.dtype == torch.float64 else torch.float32
-    # the cumulative counts at the source edges, c[0] = 0 in front, then at j - 1 and j of
-    # each target edge: ``c`` shifted by one, read at j and j + 1
-    c = torch.nn.functional.pad(torch.cumsum(traces.to(dt), dim=2), (1, 1))  # (B, P, T + 2)
+    # the cumulative counts at the source edges (c[0] = 0), read at j - 1 and at j of each
+    # target edge (the second as the view from c[1] read at j - 1: one index for both)
+    c = torch.nn.functional.pad(torch.cumsum(traces.to(dt), dim=2), (1, 0))  # (B, P, T + 1)
     jj = (j - 1).to(traces.device)[None].expand(b, -1, -1)
     c0 = c.gather(2, jj)
     c1 = c[..., 1:].gather(2, jj)
