@@ -143,8 +143,10 @@ class _Plan:
         return table.as_strided((h, w, zz, yy, xx), (self.my * nx, self.mx, ny * nx, nx, 1))
 
 
-def _live_pairs(tau: torch.Tensor, skip: bool) -> torch.Tensor:
-    """``(P,)`` bool: pairs (flattened ``H W``) with any nonzero count in any batch item."""
+def live_traces(tau: torch.Tensor, skip: bool) -> torch.Tensor:
+    """``(P,)`` bool: the traces of ``(B, T, ...)`` (the dimensions after time flattened: the
+    scan points, or the laser-sensor pairs) with any nonzero count in any batch item; all
+    ``True`` without ``skip``."""
     b, t = tau.shape[:2]
     flat = tau.reshape(b, t, -1)
     if not skip:
@@ -173,7 +175,7 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     n_vox = math.prod(plan.shape)
     tau_f = tau.flip(-1, -2)  # flipped sensor order matches the positive-stride table views
     data = _window(tau_f, plan)
-    live = torch.nonzero(_live_pairs(tau_f, skip)).flatten()
+    live = torch.nonzero(live_traces(tau_f, skip)).flatten()
     out = torch.zeros(b, n_vox, dtype=tau.dtype, device=tau.device)
     if live.numel() == 0:
         return out.reshape(b, *plan.shape)
@@ -234,10 +236,9 @@ def _sensor_legs(plan: _Plan, rows: torch.Tensor, dtype, keep: bool = True):
 def _leg_weight(r: torch.Tensor, plan: _Plan) -> torch.Tensor:
     """One leg's factor ``r^a (r / z)^c`` of the weight (:func:`_weight_powers`: ``a`` in
     {-2, 0, 1, 2}, ``c`` in {0, 1}), as products rather than powers."""
-    a, c = plan.a, plan.c
-    g = {2.0: lambda: r * r, 1.0: lambda: r, -2.0: lambda: 1.0 / (r * r),
-         0.0: lambda: torch.ones_like(r)}[a]() if a in (2.0, 1.0, -2.0, 0.0) else r ** a
-    return g * (r / plan.z_v) if c == 1.0 else (g * (r / plan.z_v) ** c if c else g)
+    a = plan.a
+    g = r * r if a == 2 else r if a == 1 else 1.0 / (r * r) if a == -2 else torch.ones_like(r)
+    return g * (r / plan.z_v) if plan.c else g
 
 
 def _sensor_legs_of(plan: _Plan, rows: torch.Tensor, dtype):
@@ -329,7 +330,7 @@ def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     scan = plan.scan
     n_vox = math.prod(plan.shape)
     data = _window(tau, plan)
-    live = torch.nonzero(_live_pairs(tau, skip)).flatten()
+    live = torch.nonzero(live_traces(tau, skip)).flatten()
     out = torch.zeros(b, n_vox, dtype=tau.dtype, device=tau.device)
     pts = plan.vox.to(device=tau.device).points().reshape(-1, 3)
     s_all = scan.sensor_grid.reshape(-1, 3).to(tau.device)
@@ -369,11 +370,9 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool,
     out = None
     for li in range(lh * lw):
         block = tau[:, :, li // lw, li % lw]
-        if skip and not bool((block != 0).any()):
-            report(li + 1, lh * lw, "lasers back-projected")
-            continue
-        part = fn(block, plan, lasers[li], chunk_elements, skip)
-        out = part if out is None else out + part
+        if not (skip and not bool((block != 0).any())):
+            part = fn(block, plan, lasers[li], chunk_elements, skip)
+            out = part if out is None else out + part
         report(li + 1, lh * lw, "lasers back-projected")
     if out is None:
         out = torch.zeros(tau.shape[0], *plan.shape, dtype=tau.dtype, device=tau.device)

@@ -25,7 +25,12 @@ import math
 import torch
 from torch import nn
 
-from baselines.backprojection import BackProjection, fold_reciprocal, reciprocal_grid
+from baselines.backprojection import (
+    BackProjection,
+    fold_reciprocal,
+    live_traces,
+    reciprocal_grid,
+)
 from baselines.filters import morlet_band, morlet_filter, morlet_sigma, morlet_spectrum
 from baselines.geometry import (
     Scan,
@@ -108,7 +113,6 @@ class PhasorBackProjection(nn.Module):
         tiny = torch.finfo(mag2.dtype).tiny
         return (torch.sqrt(mag2 + tiny) - tiny ** 0.5).to(tau.dtype)
 
-
     def _filtered(self, tau: torch.Tensor, cdt) -> torch.Tensor:
         """The phasor field ``(B, T, ...)`` complex: each trace filtered by the wavelet along
         time; traces without counts in any batch item (empty scan points, the zero half of
@@ -116,8 +120,8 @@ class PhasorBackProjection(nn.Module):
         b, t = tau.shape[:2]
         flat = tau.reshape(b, t, -1)
         live = None
-        if not (torch.is_grad_enabled() and tau.requires_grad):
-            live = torch.nonzero((flat != 0).any(1).any(0)).flatten()
+        if not (torch.is_grad_enabled() and tau.requires_grad):  # BP's own test of a trace
+            live = torch.nonzero(live_traces(tau, True)).flatten()
             if live.numel() == flat.shape[-1]:
                 live = None
         if live is None:

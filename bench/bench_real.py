@@ -45,17 +45,11 @@ def main() -> int:
     ap.add_argument("--figure", help="also draw every capture's albedo and depth, the first "
                     "model beside the LCT and f-k, into this PNG (docs/img/real_captures.png)")
     args = ap.parse_args()
-    from eval import real_checks
     from eval.consistency import consistency
     from nlosnet import zoo
     from nlosnet.infer import infer_capture
     from nlosnet.io import read_capture
     from nlosnet.reconstruct import quiet_log, reconstruct_capture
-
-    def shape(f: Path, r) -> str:
-        if f.stem not in real_checks.CHECKS:
-            return "-"
-        return "pass" if real_checks.check(f.stem, r.albedo) else "fail"
 
     files = sorted(p for p in Path(args.data).glob("*") if p.suffix in (".mat", ".h5"))
     if not files:
@@ -65,12 +59,16 @@ def main() -> int:
     shown: dict[str, list] = {}  # capture -> [(label, reconstruction)] for the figure
     print("| capture | method | consistency | shape check | mask pixels | time s |")
     print("|---|---|---|---|---|---|")
+    bins = ["| capture | bins summed | bin width mm | LCT consistency | LCT shape check |",
+            "|---|---|---|---|---|"]
     for f in files:
         cap = read_capture(f)
+        if args.lct_bins:
+            bins += bin_widths(f, cap, args.lct_bins, models)
         for m in args.methods:
             with quiet_log():
                 r = reconstruct_capture(cap, m)
-            print(f"| {f.name} | {m} | {consistency(cap, r):.3f} | {shape(f, r)} | "
+            print(f"| {f.name} | {m} | {consistency(cap, r):.3f} | {shape_check(f, r)} | "
                   f"{int(r.mask.sum())}/{r.mask.size} | {r.runtime_s:.3f} |", flush=True)
             if m in ("lct", "fk"):
                 shown.setdefault(f.stem, []).append((m, r))
@@ -78,18 +76,28 @@ def main() -> int:
             r = infer_capture(cap, model)
             if j == 0:
                 shown.setdefault(f.stem, []).insert(0, (Path(model.name).stem, r))
-            print(f"| {f.name} | {label} | {consistency(cap, r):.3f} | {shape(f, r)} | "
+            print(f"| {f.name} | {label} | {consistency(cap, r):.3f} | {shape_check(f, r)} | "
                   f"{int(r.mask.sum())}/{r.mask.size} | {r.runtime_s:.4f} |", flush=True)
     if args.lct_bins:
-        print(bin_widths(files, args.lct_bins, models))
+        print("\n".join(bins))
     if args.figure:
         print(f"figure: {figure(shown, args.figure)}", file=sys.stderr)
     return 0
 
 
-def bin_widths(files, sums: list[int], models) -> str:
-    """What the LCT reads of each capture at coarser bins, as a markdown table: for each
-    capture and each ``K`` of ``sums``, the LCT (``nlosnet reconstruct``'s defaults, no
+def shape_check(f: Path, r) -> str:
+    """``pass`` / ``fail``: the capture's check of :mod:`eval.real_checks` on ``r``'s albedo
+    (``-``: a capture without one)."""
+    from eval import real_checks
+
+    if f.stem not in real_checks.CHECKS:
+        return "-"
+    return "pass" if real_checks.check(f.stem, r.albedo) else "fail"
+
+
+def bin_widths(f: Path, cap, sums: list[int], models) -> list[str]:
+    """What the LCT reads of capture ``cap`` (file ``f``) at coarser bins, as markdown table
+    rows: for each ``K`` of ``sums``, the LCT (``nlosnet reconstruct``'s defaults, no
     further binning) of the capture with every ``K`` bins summed (:meth:`~nlosnet.capture.
     Capture.bin_time`), its consistency with the capture at its own bins and its shape
     check; then each model's bin width in the capture's own frame (its bin times the fit's
@@ -97,34 +105,27 @@ def bin_widths(files, sums: list[int], models) -> str:
     sums where its sidecar states ``counts_binning``. A reconstruction given coarser bins
     than the width at which the LCT's check fails is unlikely to pass it
     (``docs/model_card.md``, "What it fails on")."""
-    from eval import real_checks
     from eval.consistency import consistency
     from nlosnet.infer import fit_capture
-    from nlosnet.io import read_capture
     from nlosnet.reconstruct import quiet_log, reconstruct_capture
 
-    rows = ["| capture | bins summed | bin width mm | LCT consistency | LCT shape check |",
-            "|---|---|---|---|---|"]
-    for f in files:
-        cap = read_capture(f)
-        for k in sums:
-            # the trailing partial group cropped first (bin_time would warn of it)
-            ck = cap if k == 1 else cap.crop_bins(0, cap.n_bins // k * k).bin_time(k)
-            with quiet_log():
-                r = reconstruct_capture(ck, "lct", max_bins=ck.n_bins)
-            ok = "-" if f.stem not in real_checks.CHECKS else (
-                "pass" if real_checks.check(f.stem, r.albedo) else "fail")
-            rows.append(f"| {f.name} | {k} | {1e3 * ck.delta_t:.1f} | "
-                        f"{consistency(cap, r):.3f} | {ok} |")
-        for label, model in models:
-            fit = fit_capture(cap, model.geometry, source=f)
-            width = model.geometry.delta_t * fit.depth_scale
-            opts = getattr(model, "sidecar", {}).get("config", {}).get("model", {}).get(
-                "options", {})
-            cb = opts.get("counts_binning", 1)
-            sums_of = f", its learned layers {1e3 * width * cb:.1f}" if cb > 1 else ""
-            rows.append(f"| {f.name} | {label}: its bins | {1e3 * width:.1f}{sums_of} | | |")
-    return "\n".join(rows)
+    rows = []
+    for k in sums:
+        # the trailing partial group cropped first (bin_time would warn of it)
+        ck = cap if k == 1 else cap.crop_bins(0, cap.n_bins // k * k).bin_time(k)
+        with quiet_log():
+            r = reconstruct_capture(ck, "lct", max_bins=ck.n_bins)
+        rows.append(f"| {f.name} | {k} | {1e3 * ck.delta_t:.1f} | "
+                    f"{consistency(cap, r):.3f} | {shape_check(f, r)} |")
+    for label, model in models:
+        fit = fit_capture(cap, model.geometry, source=f)
+        width = model.geometry.delta_t * fit.depth_scale
+        opts = getattr(model, "sidecar", {}).get("config", {}).get("model", {}).get(
+            "options", {})
+        cb = opts.get("counts_binning", 1)
+        sums_of = f", its learned layers {1e3 * width * cb:.1f}" if cb > 1 else ""
+        rows.append(f"| {f.name} | {label}: its bins | {1e3 * width:.1f}{sums_of} | | |")
+    return rows
 
 
 def load_model(spec: str):
