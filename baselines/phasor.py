@@ -12,7 +12,10 @@ wavelength ``lambda`` (default: twice the scan spacing). Two ways to image it:
   ``exp(2 pi i z sqrt(f'^2 - kx^2 - ky^2))`` on a zero-padded grid. In path units a confocal
   scan travels the hidden leg twice, so ``f' = 2 f``; a single-laser scan propagates from the
   sensor grid with ``f' = f`` and adds the laser leg's phase ``exp(2 pi i f |x - l|)`` per
-  voxel. The magnitude of the sum over frequencies is the image.
+  voxel. An exhaustive capture is a virtual illumination over the laser grid: each laser's
+  sensor image is propagated as a single laser's, its leg's phase added, and the lasers'
+  fields summed coherently per frequency (the phasor field's virtual point sources, Liu et
+  al. 2020). The magnitude of the sum over frequencies is the image.
 
 The time window is cropped to the paths the volume can produce before any FFT; the crop's
 offset enters the phases exactly.
@@ -39,6 +42,7 @@ from baselines.geometry import (
     plane_centres,
     voxels_for,
 )
+from baselines.progress import report
 
 
 def default_wavelength(scan: Scan) -> float:
@@ -135,9 +139,6 @@ class PhasorBackProjection(nn.Module):
 
 # ---------------------------------------------------------------------------- RSD
 def _check_rsd_scan(scan: Scan):
-    if scan.kind == "exhaustive":
-        raise ValueError("rsd: exhaustive captures are not supported directly; convert them "
-                         "with baselines.nmo.to_confocal first")
     axes = scan.axes
     if axes is None:
         raise ValueError("sensor_grid: rsd needs a regular planar scan grid on z = 0")
@@ -150,7 +151,8 @@ class RSD(nn.Module):
     Parameters
     ----------
     scan : Scan
-        Confocal or single-laser scan on a regular wall grid.
+        A scan whose sensors lie on a regular wall grid (any kind; an exhaustive capture's
+        lasers may lie anywhere on the wall).
     z : torch.Tensor
         ``(Z,)`` depth planes (m), all > 0.
     wavelength : float, optional
@@ -164,9 +166,11 @@ class RSD(nn.Module):
 
     Notes
     -----
-    ``forward(tau)`` maps ``(B, T, H, W)`` to a real ``(B, Z, H, W)`` magnitude volume on
-    the scan's own lateral grid. Differentiable; complex arithmetic runs in complex64 for
-    float32 input and complex128 for float64.
+    ``forward(tau)`` maps ``(B, *scan.transient_shape)`` to a real ``(B, Z, H, W)``
+    magnitude volume on the sensors' own lateral grid. Differentiable; complex arithmetic
+    runs in complex64 for float32 input and complex128 for float64. Non-confocal captures
+    cost one inverse 2-D FFT per (laser, frequency, plane); lasers without counts are
+    skipped (exact).
     """
 
     def __init__(self, scan: Scan, z, *, wavelength: float | None = None, cycles: float = 4.0,
@@ -197,72 +201,135 @@ class RSD(nn.Module):
         ky = torch.fft.fftfreq(ny, d=self.axes.dy, dtype=torch.float64)
         kx = torch.fft.fftfreq(nx, d=self.axes.dx, dtype=torch.float64)
         self.register_buffer("k2", ky[:, None] ** 2 + kx[None, :] ** 2, persistent=False)
-        if scan.kind == "single_laser":
-            laser = scan.lasers()[0]
-            ys = self.axes.y0 + torch.arange(h, dtype=torch.float64) * self.axes.dy
-            xs = self.axes.x0 + torch.arange(w, dtype=torch.float64) * self.axes.dx
-            r_l = torch.sqrt((xs[None, None, :] - laser[0]) ** 2
-                             + (ys[None, :, None] - laser[1]) ** 2
-                             + (z[:, None, None] - laser[2]) ** 2)
-            self.register_buffer("r_l", r_l, persistent=False)  # (Z, H, W)
-        else:
-            self.r_l = None
+        # the voxels' lateral positions: the sensor lattice
+        self.register_buffer("ys", self.axes.y0 + torch.arange(h, dtype=torch.float64)
+                             * self.axes.dy, persistent=False)
+        self.register_buffer("xs", self.axes.x0 + torch.arange(w, dtype=torch.float64)
+                             * self.axes.dx, persistent=False)
+        self.register_buffer("lasers", scan.lasers(), persistent=False)  # (L, 3); (0, 3)
+
+    def _transfer(self, z: torch.Tensor, cdt) -> torch.Tensor:
+        """``(Zc,) -> (Zc, F, ny, nx)`` angular-spectrum propagators (evanescent
+        components dropped)."""
+        dev = z.device
+        fprop = (2 * self.f if self.scan.kind == "confocal" else self.f).to(dev)
+        kz2 = fprop[:, None, None] ** 2 - self.k2.to(dev)[None]
+        kz = torch.sqrt(kz2.clamp_min(0))  # (F, ny, nx), float64
+        ph = 2 * math.pi * z[:, None, None, None] * kz[None]
+        t = torch.polar(torch.ones_like(ph), ph)
+        return torch.where((kz2 > 0)[None], t, torch.zeros((), dtype=t.dtype,
+                                                           device=dev)).to(cdt)
 
     def forward(self, tau: torch.Tensor) -> torch.Tensor:
         tau = self.scan.check(tau)
-        h, w = self.scan.grid_shape
-        ny, nx = self.pad * h, self.pad * w
         cdt = torch.complex128 if tau.dtype == torch.float64 else torch.complex64
         rdt = torch.float64 if tau.dtype == torch.float64 else torch.float32
-        dev = tau.device
         win = tau[:, self.k0:self.k1].to(rdt)
-        spec = torch.fft.rfft(win, dim=1)[:, self.band.to(dev)]  # (B, F, H, W)
-        spec = spec * self.weights.to(device=dev, dtype=cdt)[None, :, None, None]
-        pspec = torch.fft.fft2(spec, s=(ny, nx))  # (B, F, ny, nx)
-        fprop = (2 * self.f if self.scan.kind == "confocal" else self.f).to(dev)
-        kz2 = fprop[:, None, None] ** 2 - self.k2.to(dev)[None]
-        prop_ok = kz2 > 0  # evanescent components are dropped
-        kz = torch.sqrt(kz2.clamp_min(0))  # (F, ny, nx), float64
+        if self.scan.kind == "confocal":
+            out = self._confocal(win, cdt)
+        else:
+            out = self._lasers(win, cdt)
+        return out.to(tau.dtype)
 
-        def transfer(z):  # (Zc,) -> (Zc, F, ny, nx) angular-spectrum propagator
-            ph = 2 * math.pi * z[:, None, None, None] * kz[None]
-            t = torch.polar(torch.ones_like(ph), ph)
-            return torch.where(prop_ok[None], t, torch.zeros((), dtype=t.dtype,
-                                                              device=dev)).to(cdt)
+    def _spectrum(self, win: torch.Tensor, cdt) -> torch.Tensor:
+        """``(B, T', ..., H, W)`` window -> ``(B, F, ..., ny, nx)`` weighted spectrum, laterally
+        Fourier-transformed on the padded grid."""
+        h, w = self.scan.grid_shape
+        dev = win.device
+        spec = torch.fft.rfft(win, dim=1)[:, self.band.to(dev)]
+        wts = self.weights.to(device=dev, dtype=cdt)
+        spec = spec * wts.reshape(-1, *([1] * (spec.ndim - 2)))
+        return torch.fft.fft2(spec, s=(self.pad * h, self.pad * w))
 
-        z = self.z.to(dev)
+    def _confocal(self, win: torch.Tensor, cdt) -> torch.Tensor:
+        h, w = self.scan.grid_shape
+        pspec = self._spectrum(win, cdt)  # (B, F, ny, nx)
+        z = self.z.to(win.device)
         outs = []
-        if self.r_l is None:
-            # confocal: sum over frequencies in the Fourier domain, one inverse FFT per plane;
-            # on evenly spaced planes the propagator advances by one complex product per plane
-            dz = z[1:] - z[:-1] if z.numel() > 1 else z[:0]
-            even = dz.numel() == 0 or bool((dz - dz[0]).abs().max() <= 1e-9 * z.abs().max())
-            if even and z.numel() > 1:
-                cur = pspec * transfer(z[:1])  # (B, F, ny, nx)
-                step = transfer(dz[:1])[0]
-                acc = []
-                for j in range(z.numel()):
-                    acc.append(cur.sum(1))
-                    if j + 1 < z.numel():
-                        # in place: a fresh (B, F, ny, nx) buffer per plane costs more in
-                        # page faults than the product itself
-                        cur = cur.mul_(step) if not cur.requires_grad else cur * step
-                field = torch.fft.ifft2(torch.stack(acc, 1))[..., :h, :w]
-                outs.append(field.abs())
-            else:
-                for i in range(0, z.numel(), self.z_chunk):
-                    tr = transfer(z[i:i + self.z_chunk])
-                    acc = (pspec[:, None] * tr[None]).sum(2)
-                    outs.append(torch.fft.ifft2(acc)[..., :h, :w].abs())
+        # sum over frequencies in the Fourier domain, one inverse FFT per plane; on evenly
+        # spaced planes the propagator advances by one complex product per plane
+        dz = z[1:] - z[:-1] if z.numel() > 1 else z[:0]
+        even = dz.numel() == 0 or bool((dz - dz[0]).abs().max() <= 1e-9 * z.abs().max())
+        if even and z.numel() > 1:
+            cur = pspec * self._transfer(z[:1], cdt)  # (B, F, ny, nx)
+            step = self._transfer(dz[:1], cdt)[0]
+            acc = []
+            for j in range(z.numel()):
+                acc.append(cur.sum(1))
+                if j + 1 < z.numel():
+                    # in place: a fresh (B, F, ny, nx) buffer per plane costs more in page
+                    # faults than the product itself
+                    cur = cur.mul_(step) if not cur.requires_grad else cur * step
+            field = torch.fft.ifft2(torch.stack(acc, 1))[..., :h, :w]
+            outs.append(field.abs())
         else:
             for i in range(0, z.numel(), self.z_chunk):
-                tr = transfer(z[i:i + self.z_chunk])
-                field_f = torch.fft.ifft2(pspec[:, None] * tr[None])[..., :h, :w]
-                rl = self.r_l[i:i + self.z_chunk].to(dev)
-                lphase = 2 * math.pi * self.f.to(dev)[None, :, None, None] * rl[:, None]
-                lp = torch.polar(torch.ones_like(lphase), lphase).to(cdt)
-                outs.append((field_f * lp[None]).sum(2).abs())
-        return torch.cat(outs, 1).to(tau.dtype)
+                tr = self._transfer(z[i:i + self.z_chunk], cdt)
+                acc = (pspec[:, None] * tr[None]).sum(2)
+                outs.append(torch.fft.ifft2(acc)[..., :h, :w].abs())
+        return torch.cat(outs, 1)
+
+    def _lasers(self, win: torch.Tensor, cdt) -> torch.Tensor:
+        """Single-laser and exhaustive captures: each laser's sensor image propagated with
+        ``f' = f``, its leg's phase ``exp(2 pi i f |x - l|)`` added per voxel, the lasers
+        summed coherently, then the frequencies."""
+        b = win.shape[0]
+        h, w = self.scan.grid_shape
+        dev = win.device
+        rdt = win.dtype
+        lasers = self.lasers.to(dev)
+        n_l = lasers.shape[0]
+        win = win.reshape(b, win.shape[1], n_l, h, w)
+        live = torch.arange(n_l, device=dev)
+        if not (torch.is_grad_enabled() and win.requires_grad):
+            live = torch.nonzero(win.ne(0).any(4).any(3).any(1).any(0)).flatten()
+        z = self.z.to(dev)
+        f0 = float(self.f[0])
+        # the band is contiguous (a Gaussian's): f = f0 + k df
+        df = 1.0 / ((self.k1 - self.k0) * self.scan.delta_t)
+        n_f, ny, nx = self.f.numel(), self.pad * h, self.pad * w
+        tr = self._transfer(z, cdt).transpose(0, 1)[:, None]  # (F, 1, Z, ny, nx)
+        zc = max(1, min(z.numel(), self.z_chunk))
+        lc = max(1, _STEP_ELEMENTS // (b * zc * n_f * ny * nx))
+        xs, ys = self.xs.to(dev), self.ys.to(dev)
+        planes = [None] * len(range(0, z.numel(), zc))
+        for i0 in range(0, live.numel(), lc):
+            ids = live[i0:i0 + lc]
+            pspec = self._spectrum(win[:, :, ids], cdt)[:, :, :, None]  # (B, F, Lc, 1, ny, nx)
+            lz = lasers[ids][:, :, None, None, None]  # (Lc, 3, 1, 1, 1)
+            for c, j0 in enumerate(range(0, z.numel(), zc)):
+                zz = z[j0:j0 + zc]
+                prod = pspec * tr[:, :, j0:j0 + zc]  # (B, F, Lc, Zc, ny, nx)
+                # the inverse FFT one axis at a time, each cropped to the scan before the next
+                field = torch.fft.ifft(prod, dim=-1)[..., :w]
+                field = torch.fft.ifft(field, dim=-2)[..., :h, :]  # (B, F, Lc, Zc, H, W)
+                r_l = torch.sqrt((xs[None, None, None, :] - lz[:, 0]) ** 2
+                                 + (ys[None, None, :, None] - lz[:, 1]) ** 2
+                                 + (zz[None, :, None, None] - lz[:, 2]) ** 2)  # (Lc, Zc, H, W)
+                # sum over f of field_f exp(2 pi i f r) by Horner's scheme in exp(2 pi i df r):
+                # two phases per voxel instead of one per frequency
+                step = _unit(2 * math.pi * df * r_l, rdt)
+                acc = field[:, -1]
+                for k in range(n_f - 2, -1, -1):
+                    acc = acc * step + field[:, k]
+                part = (acc * _unit(2 * math.pi * f0 * r_l, rdt)).sum(1)  # (B, Zc, H, W)
+                planes[c] = part if planes[c] is None else planes[c] + part
+            if n_l > 1:
+                report(i0 + ids.numel(), live.numel(), "lasers propagated")
+        if planes[0] is None:  # no laser with counts
+            return torch.zeros(b, z.numel(), h, w, dtype=rdt, device=dev)
+        return torch.cat(planes, 1).abs()
+
+
+#: elements of one step's (B, F, lasers, planes, ny, nx) product in :meth:`RSD._lasers`
+_STEP_ELEMENTS = 1 << 20
+
+
+def _unit(phase: torch.Tensor, rdt) -> torch.Tensor:
+    """``exp(i phase)``, the phase reduced modulo 2 pi in float64 before its cosine and sine
+    run in ``rdt``."""
+    return torch.polar(torch.ones((), dtype=rdt, device=phase.device).expand(phase.shape),
+                       torch.remainder(phase, 2 * math.pi).to(rdt))
 
 
 def rsd(tau: torch.Tensor, scan: Scan, z, **kwargs) -> torch.Tensor:

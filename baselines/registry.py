@@ -245,7 +245,6 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            sweep=({"wavelength": 0.04}, {"wavelength": 0.125})),
     Method("rsd", "fast phasor-field RSD propagation", "baselines.phasor:build_rsd",
            (_WAVELENGTH, _CYCLES, _o("pad", int, 2, "lateral zero-padding factor")),
-           kinds={"confocal": "direct", "single_laser": "direct", "exhaustive": "moveout"},
            reference="Liu et al. 2020", sweep=({"wavelength": 0.04}, {"wavelength": 0.125})),
     Method("lct", "light-cone transform (Wiener)", "baselines.lct:build",
            (_o("snr", float, 10.0, "Wiener signal-to-noise ratio"),

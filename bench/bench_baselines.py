@@ -37,9 +37,11 @@ every depth the window reaches; for bp and pf on the exhaustive case (when it ru
 reciprocal pairs folded against the same capture with its lasers listed in reverse order
 (nothing to fold). With ``--ytal-python`` (an interpreter with y-tal 0.20 and
 pyfftw) y-tal runs on the same captures and the table gives our speed-up over y-tal's
-nearest method (its ``pf`` is RSD, its ``fbp`` Morlet-filtered BP; lct is compared with its
-f-k). y-tal is not a dependency: ``python3.11 -m venv /tmp/ytal && /tmp/ytal/bin/pip
-install -c constraints.txt torch==2.13.0 y-tal==0.20.0 pyfftw``.
+nearest method (its ``pf`` is RSD, on exhaustive captures its ``pf_dev`` with the virtual
+illumination focused on each voxel, one call per depth plane as y-tal 0.20 needs; its ``fbp``
+is Morlet-filtered BP; lct is compared with its f-k). y-tal is not a dependency:
+``python3.11 -m venv /tmp/ytal && /tmp/ytal/bin/pip install -c constraints.txt torch==2.13.0
+y-tal==0.20.0 pyfftw``.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ HERE = Path(__file__).resolve().parent
 METHODS = registry.names(iterative=False)
 ITERATIVE = registry.names(iterative=True)  # the iterative solvers: rows on request (--methods)
 YTAL_NEAREST = {"bp": "bp", "fbp": "fbp", "pf": "fbp", "rsd": "pf", "lct": "fk", "fk": "fk"}
+# on exhaustive captures y-tal's RSD is pf_dev (its pf takes confocal and single-laser ones)
+YTAL_NEAREST_EXHAUSTIVE = {"rsd": "pf_dev"}
 Z_RANGE = (0.3, 1.2)
 CASES = {
     "conf32": dict(label="confocal 32x32x256", kind="confocal", n=32, bins=256, dt=0.01,
@@ -320,7 +324,7 @@ def main() -> int:
                       f"total {fmt(r.get('total'))} s", file=sys.stderr, flush=True)
             if args.ytal_python and key in ("conf32", "conf64", "single32", "exh16"):
                 want = {"conf32": ["bp", "fbp", "pf", "fk"], "conf64": ["pf", "fk"],
-                        "single32": ["bp", "fbp"], "exh16": ["bp", "fbp"]}[key]
+                        "single32": ["bp", "fbp"], "exh16": ["bp", "fbp", "pf_dev"]}[key]
                 ytal[key] = run_ytal(args.ytal_python, npz[key], case, want,
                                      1 if key == "conf64" else args.ytal_repeats)
         skip_rows = []
@@ -386,7 +390,8 @@ def main() -> int:
             for k2, method, variant, r in rows:
                 if k2 != key or variant or "error" in r:
                     continue
-                ym = YTAL_NEAREST.get(method)
+                ym = {**YTAL_NEAREST, **YTAL_NEAREST_EXHAUSTIVE}.get(method) if \
+                    key == "exh16" else YTAL_NEAREST.get(method)
                 entry = yt.get(ym) if ym else None
                 if entry is None:
                     continue

@@ -6,7 +6,7 @@ Called by ``bench/bench_baselines.py --ytal-python PY``; not imported by nlosnet
 it as a y-tal HDF5 file, and prints one JSON object: ``{method: {"times": [...], "error":
 msg}}`` with wall times of ``solve`` (setup included) per repeat.
 
-Usage: ``PY bench/ytal_driver.py CAPTURE.npz --methods bp fbp pf fk --repeats 2
+Usage: ``PY bench/ytal_driver.py CAPTURE.npz --methods bp fbp pf pf_dev fk --repeats 2
 [--volumes OUT.npz]`` (each method's ``|volume|`` on the given depths, for its errors)
 """
 
@@ -101,6 +101,16 @@ def main() -> int:
             return tal.reconstruct.pf.solve(data, wl, cycles,
                                             camera_system=CameraSystem.DIRECT_LIGHT,
                                             volume=volume)
+        if method == "pf_dev":
+            # RSD of any kind, the virtual illumination focused on each voxel (its default).
+            # y-tal 0.20 needs nt given, and focuses on one depth slice per call ("does not
+            # work for multiple Z slices"): one call per plane
+            return np.concatenate([
+                tal.reconstruct.pf_dev.solve(data, wl_mean=wl, wl_sigma=wl * cycles / 6,
+                                             volume_xyz=volume[:, :, i:i + 1],
+                                             camera_system=CameraSystem.DIRECT_LIGHT,
+                                             progress=False, nt=data.H.shape[0])
+                for i in range(volume.shape[2])], axis=-1)
         if method == "fk":
             return tal.reconstruct.fk.solve(data)
         raise ValueError(method)

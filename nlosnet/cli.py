@@ -377,7 +377,7 @@ def cmd_reconstruct(args) -> int:
     def shown(done: int, total: int, what: str) -> None:
         if what not in bars:
             bars[what] = progress_bar(total, progress_wanted(args), what)
-        bars[what].update(1)
+        bars[what].update(done - bars[what].n)  # a report may finish several blocks
 
     try:
         with progress_hook(shown):

@@ -766,8 +766,10 @@ def progress_bar(total: int, enabled: bool, desc: str):
         tqdm = None
     if not enabled:
         class _Null:
+            n = 0  # blocks done, as tqdm counts them
+
             def update(self, n=1):
-                pass
+                self.n += n
 
             def set_postfix_str(self, s):
                 pass

@@ -431,6 +431,57 @@ def test_exhaustive_bp_gradcheck_float64_with_folded_pairs():
                                    rtol=1e-12, atol=1e-12)
 
 
+def test_rsd_on_an_exhaustive_capture_sums_its_lasers_as_single_lasers():
+    """Exhaustive RSD (each laser a virtual point source): a capture whose counts come from
+    one laser is that laser's single-laser RSD (the others skipped, or kept under autograd:
+    the same image); the lasers listed in another order give the same image (each laser's
+    phase goes with its own traces); float32 follows float64."""
+    from baselines.geometry import time_crop
+
+    grid = wall_grid(0.6, 4)
+    lasers = torch.tensor([[[-0.2, 0.1, 0.0], [0.15, -0.05, 0.0]],
+                           [[0.0, 0.2, 0.0], [0.25, 0.25, 0.0]]], dtype=torch.float64)
+    scan = Scan("exhaustive", grid, 0.02, 0.1, 90, lasers)
+    z = torch.linspace(0.25, 0.6, 5, dtype=torch.float64)
+    rsd_exh = RSD(scan, z)
+    g = torch.Generator().manual_seed(3)
+    tau = torch.rand(2, *scan.transient_shape, generator=g, dtype=torch.float64)
+    one = torch.zeros_like(tau)
+    one[:, :, 1, 0] = tau[:, :, 1, 0]
+    single = Scan("single_laser", grid, 0.02, 0.1, 90, lasers[1:2, 0:1])
+    with time_crop(False):  # the same window for both (each kind crops to its own paths)
+        uncropped = RSD(scan, z)
+        want = RSD(single, z)(tau[:, :, 1, 0])
+    torch.testing.assert_close(uncropped(one), want, rtol=1e-10, atol=1e-12)
+    with torch.enable_grad():
+        kept = uncropped(one.clone().requires_grad_())
+    torch.testing.assert_close(kept.detach(), want, rtol=1e-10, atol=1e-12)
+    other = Scan("exhaustive", grid, 0.02, 0.1, 90, lasers.flip(0, 1))
+    torch.testing.assert_close(RSD(other, z)(tau.flip(2, 3)), rsd_exh(tau), rtol=1e-10,
+                               atol=1e-12)
+    full = rsd_exh(tau)
+    # the coherent sum is not the sum of the lasers' magnitudes
+    parts = []
+    for i in range(2):
+        for j in range(2):
+            lone = torch.zeros_like(tau)
+            lone[:, :, i, j] = tau[:, :, i, j]
+            parts.append(rsd_exh(lone))
+    assert (sum(parts) - full).abs().max() > 1e-3 * full.abs().max()
+    torch.testing.assert_close(rsd_exh(tau.float()).double(), full, rtol=1e-4,
+                               atol=1e-5 * float(full.abs().max()))
+    assert not rsd_exh(torch.zeros_like(tau)).any()
+
+
+def test_rsd_gradcheck_float64_on_a_tiny_exhaustive_capture():
+    grid = wall_grid(0.6, 2)
+    scan = Scan("exhaustive", grid, 0.05, 0.2, 30, grid)
+    layer = RSD(scan, torch.tensor([0.3, 0.5], dtype=torch.float64))
+    tau = torch.rand(1, *scan.transient_shape, generator=torch.Generator().manual_seed(1),
+                     dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(layer, (tau,), eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
 def test_moveout_conserves_counts_and_is_exact_straight_ahead():
     g = torch.Generator().manual_seed(0)
     sep = torch.tensor([0.0, 0.2, 0.5], dtype=torch.float64)

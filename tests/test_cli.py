@@ -230,22 +230,53 @@ def test_reconstruct_errors_are_one_clear_line(files, tmp_path):
 
 
 @pytest.mark.parametrize("shown", [True, False])
+@pytest.mark.parametrize(("method", "what"), [("bp", "lasers back-projected"),
+                                              ("rsd", "lasers propagated")])
 def test_reconstruct_shows_the_lasers_of_an_exhaustive_capture(tmp_path, monkeypatch, capsys,
-                                                               shown):
-    """A back-projection over an exhaustive capture's lasers reports each one
-    (:mod:`baselines.progress`); ``nlosnet reconstruct`` draws them as a bar on stderr
-    (where stderr is a terminal: forced here) unless ``--no-progress``."""
+                                                               shown, method, what):
+    """A back-projection or RSD over an exhaustive capture's lasers reports them
+    (:mod:`baselines.progress`; RSD a block of lasers at a time); ``nlosnet reconstruct``
+    draws them as a bar on stderr (where stderr is a terminal: forced here) unless
+    ``--no-progress``."""
     import nlosnet.cli as cli
 
     src = tmp_path / "exh.h5"
     cap = small_capture("exhaustive")
     write_capture(src, cap)
     monkeypatch.setattr(cli, "progress_wanted", lambda args: not args.no_progress)
-    argv = ["reconstruct", str(src), "--method", "bp", "--out", str(tmp_path / "r.h5")]
+    argv = ["reconstruct", str(src), "--method", method, "--out", str(tmp_path / "r.h5")]
     assert cli.main(argv + ([] if shown else ["--no-progress"])) == 0
     err = capsys.readouterr().err
     n = int(np.prod(cap.laser_grid_xyz.shape[:2]))
-    assert ("lasers back-projected: 100%" in err and f"{n}/{n}" in err) is shown
+    assert (f"{what}: 100%" in err and f"{n}/{n}" in err) is shown
+
+
+@pytest.mark.parametrize("order", ["colors", "space"])
+def test_a_zaragoza_exhaustive_capture_reconstructs_with_default_options(tmp_path, monkeypatch,
+                                                                         capsys, order):
+    """The Zaragoza dataset's exhaustive layout (both axis orders, colours and bounces,
+    device legs in its times) through ``nlosnet reconstruct FILE --out R`` and nothing else:
+    the default method is named, the lasers are shown, and the brighter scatterer comes
+    back at its depth."""
+    import nlosnet.cli as cli
+    from nlosnet.io.recon import read_reconstruction
+
+    cap = small_capture("exhaustive", n_bins=160)
+    tr = cap.transient.copy()
+    tr[60:], tr[:3] = 0, 0  # room for the device legs
+    src = tmp_path / "zaragoza_exhaustive.hdf5"
+    write_zaragoza(src, cap.replace(transient=tr), order=order)
+    monkeypatch.setattr(cli, "progress_wanted", lambda args: True)
+    out = tmp_path / "r.h5"
+    assert cli.main(["reconstruct", str(src), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "method pf (default; exhaustive capture" in captured.out
+    n = int(np.prod(cap.laser_grid_xyz.shape[:2]))
+    assert "lasers back-projected: 100%" in captured.err and f"{n}/{n}" in captured.err
+    rec = read_reconstruction(out)
+    assert rec.method == "pf" and rec.metadata["capture_format"] == "zaragoza"
+    iy, ix = np.unravel_index(np.argmax(rec.albedo), rec.albedo.shape)
+    assert abs(rec.depth[iy, ix] - 0.45) <= 0.03, rec.depth[iy, ix]
 
 
 def test_back_projection_reports_each_laser_to_a_listener():

@@ -115,8 +115,7 @@ def test_options_are_checked_and_completed_from_the_entry():
 def test_moveout_and_kinds_follow_the_entries():
     assert registry.moveout_methods("confocal") == ()
     assert registry.moveout_methods("single_laser") == ("lct", "fk")
-    assert registry.moveout_methods("exhaustive") == ("rsd", "lct", "fk", "cgls", "sart",
-                                                      "admm")
+    assert registry.moveout_methods("exhaustive") == ("lct", "fk", "cgls", "sart", "admm")
     from nlosnet.reconstruct import moveout_warning
 
     cap = type("C", (), {"kind": "single_laser"})()
