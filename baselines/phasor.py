@@ -280,26 +280,34 @@ class RSD(nn.Module):
         lasers = self.lasers.to(dev)
         n_l = lasers.shape[0]
         win = win.reshape(b, win.shape[1], n_l, h, w)
-        live = torch.arange(n_l, device=dev)
-        if not (torch.is_grad_enabled() and win.requires_grad):
-            live = torch.nonzero(win.ne(0).any(4).any(3).any(1).any(0)).flatten()
+        # lasers with counts (every laser under autograd: its gradient is not zero there);
+        # the traces' own test, a laser live when any of its traces is
+        skip = not (torch.is_grad_enabled() and win.requires_grad)
+        live = torch.nonzero(live_traces(win, skip).reshape(n_l, -1).any(1)).flatten()
         z = self.z.to(dev)
         f0 = float(self.f[0])
         # the band is contiguous (a Gaussian's): f = f0 + k df
         df = 1.0 / ((self.k1 - self.k0) * self.scan.delta_t)
         n_f, ny, nx = self.f.numel(), self.pad * h, self.pad * w
-        tr = self._transfer(z, cdt).transpose(0, 1)[:, None]  # (F, 1, Z, ny, nx)
         zc = max(1, min(z.numel(), self.z_chunk))
         lc = max(1, _STEP_ELEMENTS // (b * zc * n_f * ny * nx))
+        starts = range(0, z.numel(), zc)
+
+        def transfer(j0):  # (F, 1, Zc, ny, nx) propagators of a chunk of planes
+            return self._transfer(z[j0:j0 + zc], cdt).transpose(0, 1)[:, None]
+
+        # kept for every block of lasers after the first; one block makes them as it goes
+        kept = [transfer(j0) for j0 in starts] if live.numel() > lc else None
         xs, ys = self.xs.to(dev), self.ys.to(dev)
-        planes = [None] * len(range(0, z.numel(), zc))
+        planes = [None] * len(starts)
         for i0 in range(0, live.numel(), lc):
             ids = live[i0:i0 + lc]
             pspec = self._spectrum(win[:, :, ids], cdt)[:, :, :, None]  # (B, F, Lc, 1, ny, nx)
             lz = lasers[ids][:, :, None, None, None]  # (Lc, 3, 1, 1, 1)
-            for c, j0 in enumerate(range(0, z.numel(), zc)):
+            for c, j0 in enumerate(starts):
                 zz = z[j0:j0 + zc]
-                prod = pspec * tr[:, :, j0:j0 + zc]  # (B, F, Lc, Zc, ny, nx)
+                tr = kept[c] if kept is not None else transfer(j0)
+                prod = pspec * tr  # (B, F, Lc, Zc, ny, nx)
                 # the inverse FFT one axis at a time, each cropped to the scan before the next
                 field = torch.fft.ifft(prod, dim=-1)[..., :w]
                 field = torch.fft.ifft(field, dim=-2)[..., :h, :]  # (B, F, Lc, Zc, H, W)
