@@ -179,17 +179,47 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     out = torch.zeros(b, n_vox, dtype=tau.dtype, device=tau.device)
     if live.numel() == 0:
         return out.reshape(b, *plan.shape)
-    jy, jx = live // w, live % w
     kview = plan.view(plan.k_table)
     wview = plan.view(plan.w_table) if plan.w_table is not None else None
-    step = max(1, chunk_elements // max(1, n_vox * b))
-    for i in range(0, live.numel(), step):
-        cy, cx = jy[i:i + step], jx[i:i + step]
-        k = kview[cy, cx].reshape(cy.numel(), n_vox)
-        vals = data[:, live[i:i + step]].gather(2, k.unsqueeze(0).expand(b, -1, -1))
-        if wview is not None:
-            vals = vals * wview[cy, cx].reshape(cy.numel(), n_vox).to(tau.real.dtype)
-        out.add_(vals.sum(1))
+    step = max(1, chunk_elements // max(1, n_vox * b))  # sensors per step
+    rows = max(1, step // w)  # whole rows per step (one row at least)
+    is_live = torch.zeros(h * w, dtype=torch.bool, device=tau.device)
+    is_live[live] = True
+    full = is_live.reshape(h, w).all(1)
+    grid_data = data.reshape(b, h, w, -1)
+    zz, yy, xx = plan.shape
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        if bool(full[r0:r1].all()):
+            if tau.is_complex():
+                # the phasor field: the table's strided view is the index itself and the
+                # traces broadcast over the voxels' lateral axes (no copy of the index; on
+                # 32 x 32 x 256 at 32 planes 0.09 s against 0.19 for the copied index's
+                # complex gather, while a real gather runs faster on the copied index below)
+                k = kview[r0:r1].unsqueeze(0).expand(b, -1, -1, -1, -1, -1)
+                src = grid_data[:, r0:r1, :, :, None, None].expand(-1, -1, -1, -1, yy, xx)
+                vals = src.gather(3, k)  # (B, rows, W, Z, Y, X)
+                if wview is not None:
+                    vals = vals * wview[r0:r1].to(tau.real.dtype)
+                out.add_(vals.sum((1, 2)).reshape(b, n_vox))
+                continue
+            m = (r1 - r0) * w  # whole rows: the index one strided copy, not a lookup
+            k = kview[r0:r1].reshape(m, n_vox)
+            vals = data[:, r0 * w:r1 * w].gather(2, k.unsqueeze(0).expand(b, -1, -1))
+            if wview is not None:
+                vals = vals * wview[r0:r1].reshape(m, n_vox).to(tau.real.dtype)
+            out.add_(vals.sum(1))
+            continue
+        # rows with empty sensors: the live ones' indices looked up, ``step`` at a time
+        block = live[(live >= r0 * w) & (live < r1 * w)]
+        for i in range(0, block.numel(), step):
+            sel = block[i:i + step]
+            cy, cx = sel // w, sel % w
+            k = kview[cy, cx].reshape(cy.numel(), n_vox)
+            vals = data[:, sel].gather(2, k.unsqueeze(0).expand(b, -1, -1))
+            if wview is not None:
+                vals = vals * wview[cy, cx].reshape(cy.numel(), n_vox).to(tau.real.dtype)
+            out.add_(vals.sum(1))
     return out.reshape(b, *plan.shape)
 
 

@@ -348,17 +348,53 @@ def _bp_by_the_formula(tau, scan, vox, weighting, wall_cosines):
     a = {"none": 0.0, "diffuse": 2.0, "retroreflective": 1.0, "adjoint": -2.0}[weighting]
     c = 1.0 if wall_cosines else 0.0
     pts = vox.points().reshape(-1, 3)
-    r_l = torch.cdist(scan.lasers(), pts)  # (L, V)
     r_s = torch.cdist(scan.sensor_grid.reshape(-1, 3), pts)  # (S, V)
-    path = r_l[:, None] + r_s[None]  # (L, S, V)
+    if scan.kind == "confocal":  # the laser on each sensor's spot: one pair per scan point
+        r_l = r_s[:, None]  # (S, 1, V): paired with its own sensor only
+        r_s = r_s[:, None]
+    else:
+        r_l = torch.cdist(scan.lasers(), pts)[:, None]  # (L, 1, V)
+        r_s = r_s[None]  # (1, S, V)
+    path = r_l + r_s  # (L, S, V); confocal (S, 1, V)
     k = torch.floor((path - scan.t_start) / scan.delta_t).long()
     inside = (k >= 0) & (k < scan.n_bins)
-    w = (r_l[:, None] * r_s[None]) ** a * (r_l[:, None] * r_s[None] / pts[:, 2] ** 2) ** c
+    w = (r_l * r_s) ** a * (r_l * r_s / pts[:, 2] ** 2) ** c
     b = tau.shape[0]
     flat = tau.reshape(b, scan.n_bins, -1).transpose(1, 2)  # (B, L S, T)
     vals = flat.gather(2, k.clamp(0, scan.n_bins - 1).reshape(1, -1, pts.shape[0])
                        .expand(b, -1, -1)).reshape(b, *k.shape)
     return (vals * torch.where(inside, w, 0).to(tau.dtype)).sum((1, 2)).reshape(b, *vox.shape)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.complex64,
+                                   torch.complex128])
+@pytest.mark.parametrize("weighting,cosines", [("none", False), ("diffuse", True),
+                                               ("adjoint", False)])
+def test_confocal_lattice_bp_is_the_term_by_term_sum(dtype, weighting, cosines):
+    """The confocal lattice kernel: whole rows of live sensors take the table's view as
+    their index (complex traces gather through it, real ones copy it), rows with empty
+    sensors look theirs up; steps of one and of two rows, a batch, voxels half the pitch
+    apart, against the term-by-term sum."""
+    scan = Scan.confocal_wall(0.8, 4, 90, 0.0213, 0.05)  # no path on a bin edge
+    vox = VoxelGrid(pixel_centres(0.8, 8), pixel_centres(0.8, 8),
+                    torch.linspace(0.25, 0.6, 3, dtype=torch.float64))
+    g = torch.Generator().manual_seed(4)
+    tau = torch.rand(2, *scan.transient_shape, generator=g, dtype=torch.float64)
+    tau[:, :, 1, 2] = 0  # a row with one empty sensor
+    tau[:, :, 3] = 0  # an empty row
+    if dtype.is_complex:
+        tau = tau + 1j * torch.rand(tau.shape, generator=g, dtype=torch.float64)
+    tau = tau.to(dtype)
+    ref = _bp_by_the_formula(tau.to(torch.complex128 if dtype.is_complex else torch.float64),
+                             scan, vox, weighting, cosines)
+    tol = dict(rtol=1e-12, atol=1e-12) if dtype in (torch.float64, torch.complex128) else \
+        dict(rtol=1e-5, atol=1e-5)
+    n_vox = vox.n_voxels
+    for rows in (1, 2):  # sensors per step: one row (4 sensors), two rows
+        bp = BackProjection(scan, vox, weighting=weighting, wall_cosines=cosines,
+                            chunk_elements=rows * 4 * n_vox * 2)
+        assert bp._plan(torch.device("cpu")).lattice
+        torch.testing.assert_close(bp(tau), ref.to(dtype), **tol)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.complex64])
