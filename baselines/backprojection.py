@@ -185,32 +185,41 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     rows = max(1, step // w)  # whole rows per step (one row at least)
     is_live = torch.zeros(h * w, dtype=torch.bool, device=tau.device)
     is_live[live] = True
-    full = is_live.reshape(h, w).all(1)
+    is_live = is_live.reshape(h, w)
     grid_data = data.reshape(b, h, w, -1)
     zz, yy, xx = plan.shape
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
-        if bool(full[r0:r1].all()):
+        cols = torch.nonzero(is_live[r0:r1].any(0)).flatten()
+        if cols.numel() == 0:
+            continue
+        c0, c1 = int(cols[0]), int(cols[-1]) + 1
+        if bool(is_live[r0:r1, c0:c1].all()):
+            # a box of live sensors (whole rows, or every row's same run of columns): its
+            # indices are a strided view of the table, not looked up sensor by sensor
+            box = grid_data[:, r0:r1, c0:c1]
+            kbox = kview[r0:r1, c0:c1]
+            wbox = wview[r0:r1, c0:c1] if wview is not None else None
             if tau.is_complex():
-                # the phasor field: the table's strided view is the index itself and the
-                # traces broadcast over the voxels' lateral axes (no copy of the index; on
-                # 32 x 32 x 256 at 32 planes 0.09 s against 0.19 for the copied index's
-                # complex gather, while a real gather runs faster on the copied index below)
-                k = kview[r0:r1].unsqueeze(0).expand(b, -1, -1, -1, -1, -1)
-                src = grid_data[:, r0:r1, :, :, None, None].expand(-1, -1, -1, -1, yy, xx)
-                vals = src.gather(3, k)  # (B, rows, W, Z, Y, X)
-                if wview is not None:
-                    vals = vals * wview[r0:r1].to(tau.real.dtype)
+                # the phasor field gathers through the view itself, its traces broadcast
+                # over the voxels' lateral axes (on 32 x 32 x 256 at 32 planes 0.09 s against
+                # 0.19 for a complex gather on the copied index; a real gather runs faster
+                # on the copied index below)
+                k = kbox.unsqueeze(0).expand(b, -1, -1, -1, -1, -1)
+                src = box[..., None, None].expand(-1, -1, -1, -1, yy, xx)
+                vals = src.gather(3, k)  # (B, rows, cols, Z, Y, X)
+                if wbox is not None:
+                    vals = vals * wbox.to(tau.real.dtype)
                 out.add_(vals.sum((1, 2)).reshape(b, n_vox))
                 continue
-            m = (r1 - r0) * w  # whole rows: the index one strided copy, not a lookup
-            k = kview[r0:r1].reshape(m, n_vox)
-            vals = data[:, r0 * w:r1 * w].gather(2, k.unsqueeze(0).expand(b, -1, -1))
-            if wview is not None:
-                vals = vals * wview[r0:r1].reshape(m, n_vox).to(tau.real.dtype)
+            m = (r1 - r0) * (c1 - c0)  # the index in one strided copy
+            k = kbox.reshape(m, n_vox)
+            vals = box.reshape(b, m, -1).gather(2, k.unsqueeze(0).expand(b, -1, -1))
+            if wbox is not None:
+                vals = vals * wbox.reshape(m, n_vox).to(tau.real.dtype)
             out.add_(vals.sum(1))
             continue
-        # rows with empty sensors: the live ones' indices looked up, ``step`` at a time
+        # scattered live sensors: their indices looked up, ``step`` at a time
         block = live[(live >= r0 * w) & (live < r1 * w)]
         for i in range(0, block.numel(), step):
             sel = block[i:i + step]

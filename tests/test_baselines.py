@@ -371,30 +371,35 @@ def _bp_by_the_formula(tau, scan, vox, weighting, wall_cosines):
 @pytest.mark.parametrize("weighting,cosines", [("none", False), ("diffuse", True),
                                                ("adjoint", False)])
 def test_confocal_lattice_bp_is_the_term_by_term_sum(dtype, weighting, cosines):
-    """The confocal lattice kernel: whole rows of live sensors take the table's view as
-    their index (complex traces gather through it, real ones copy it), rows with empty
-    sensors look theirs up; steps of one and of two rows, a batch, voxels half the pitch
-    apart, against the term-by-term sum."""
+    """The confocal lattice kernel: boxes of live sensors (whole rows, or the same run of
+    columns in every row of a step) take the table's view as their index (complex traces
+    gather through it, real ones copy it), scattered live sensors look theirs up; steps of
+    one and of two rows, a batch, voxels half the pitch apart, against the term-by-term
+    sum."""
     scan = Scan.confocal_wall(0.8, 4, 90, 0.0213, 0.05)  # no path on a bin edge
     vox = VoxelGrid(pixel_centres(0.8, 8), pixel_centres(0.8, 8),
                     torch.linspace(0.25, 0.6, 3, dtype=torch.float64))
     g = torch.Generator().manual_seed(4)
-    tau = torch.rand(2, *scan.transient_shape, generator=g, dtype=torch.float64)
-    tau[:, :, 1, 2] = 0  # a row with one empty sensor
-    tau[:, :, 3] = 0  # an empty row
-    if dtype.is_complex:
-        tau = tau + 1j * torch.rand(tau.shape, generator=g, dtype=torch.float64)
-    tau = tau.to(dtype)
-    ref = _bp_by_the_formula(tau.to(torch.complex128 if dtype.is_complex else torch.float64),
-                             scan, vox, weighting, cosines)
     tol = dict(rtol=1e-12, atol=1e-12) if dtype in (torch.float64, torch.complex128) else \
         dict(rtol=1e-5, atol=1e-5)
     n_vox = vox.n_voxels
-    for rows in (1, 2):  # sensors per step: one row (4 sensors), two rows
-        bp = BackProjection(scan, vox, weighting=weighting, wall_cosines=cosines,
-                            chunk_elements=rows * 4 * n_vox * 2)
-        assert bp._plan(torch.device("cpu")).lattice
-        torch.testing.assert_close(bp(tau), ref.to(dtype), **tol)
+    for pattern in ("scattered", "column"):
+        tau = torch.rand(2, *scan.transient_shape, generator=g, dtype=torch.float64)
+        if dtype.is_complex:
+            tau = tau + 1j * torch.rand(tau.shape, generator=g, dtype=torch.float64)
+        if pattern == "scattered":
+            tau[:, :, 1, 2] = 0  # a row with one empty sensor
+        else:
+            tau[:, :, :, 0] = tau[:, :, :, 3] = 0  # the outer columns empty: boxes of two
+        tau[:, :, 3] = 0  # an empty row
+        tau = tau.to(dtype)
+        ref = _bp_by_the_formula(tau.to(torch.complex128 if dtype.is_complex
+                                        else torch.float64), scan, vox, weighting, cosines)
+        for rows in (1, 2):  # sensors per step: one row (4 sensors), two rows
+            bp = BackProjection(scan, vox, weighting=weighting, wall_cosines=cosines,
+                                chunk_elements=rows * 4 * n_vox * 2)
+            assert bp._plan(torch.device("cpu")).lattice
+            torch.testing.assert_close(bp(tau), ref.to(dtype), **tol)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.complex64])
