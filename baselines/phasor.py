@@ -242,6 +242,7 @@ class RSD(nn.Module):
         return torch.fft.fft2(spec, s=(self.pad * h, self.pad * w))
 
     def _confocal(self, win: torch.Tensor, cdt) -> torch.Tensor:
+        """Confocal captures: both legs at once, ``f' = 2 f``."""
         h, w = self.scan.grid_shape
         pspec = self._spectrum(win, cdt)  # (B, F, ny, nx)
         z = self.z.to(win.device)

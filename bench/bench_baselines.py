@@ -35,7 +35,11 @@ than the volume needs, as in the Stanford captures), and bp with half the scan p
 without and with skipping them; for bp and fbp also voxels over the volume only against
 every depth the window reaches; for bp and pf on the exhaustive case (when it runs) the
 reciprocal pairs folded against the same capture with its lasers listed in reverse order
-(nothing to fold). With ``--ytal-python`` (an interpreter with y-tal 0.20 and
+(nothing to fold). ``--bias-table`` adds each method's depth bias on noise-free planes of
+the forward model at four depths (40 planes 2.5 mm apart around each; y-tal's bp, fbp and,
+on exhaustive captures, pf_dev beside them with ``--ytal-python``): the 32-plane error
+columns above lie between planes 2.8 cm apart, where a bias of a few mm picks the plane.
+With ``--ytal-python`` (an interpreter with y-tal 0.20 and
 pyfftw) y-tal runs on the same captures and the table gives our speed-up over y-tal's
 nearest method (its ``pf`` is RSD, on exhaustive captures its ``pf_dev`` with the virtual
 illumination focused on each voxel, one call per depth plane as y-tal 0.20 needs; its ``fbp``
@@ -84,6 +88,11 @@ CASES = {
 SKIP_CASE = dict(label="confocal 32x32x512", kind="confocal", n=32, bins=512, dt=0.01,
                  planes=32)
 SKIP_Z = (0.45, 0.95)
+# the bias table (--bias-table): a 0.4 m square plane at each depth, 40 planes 2.5 mm apart
+# over +-5 cm around it, the mean signed depth error over the plane's inner 0.3 m
+BIAS_DEPTHS = (0.513, 0.547, 0.582, 0.618)
+BIAS_PLANES = 40
+BIAS_METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
 # (case, method, variant label, options); bars: (case, method, variant) -> seconds (total)
 BARS = {("conf64", "lct", ""): 0.5, ("conf64", "fk", ""): 0.8, ("conf64", "rsd", ""): 1.5,
         ("conf32", "fbp", "to 64^3"): 1.0}
@@ -122,6 +131,45 @@ def make_capture(case: dict, seed: int = 0):
     return dict(transient=noisy, grid=grid, laser=laser, kind=case["kind"],
                 delta_t=cfg.delta_t, t_start=cfg.t_start, depth=depth, mask=mask,
                 albedo=albedo)
+
+
+def plane_capture(case: dict, depth: float) -> dict:
+    """Noise-free capture of a 0.4 m square plane parallel to the wall at ``depth`` (24 x 24
+    points of the forward model, the 60 ps jitter), on the case's geometry; its ground
+    truth is the depth over the plane's inner 0.3 m (away from its edges)."""
+    import torch
+
+    from baselines import Scan, ThreeBounceOperator, VoxelGrid
+    from baselines.filters import temporal_jitter
+    from baselines.geometry import wall_grid
+
+    grid = wall_grid(1.0, case["n"])
+    laser = {"confocal": None, "single_laser": torch.tensor([[[0.25, 0.0, 0.0]]],
+                                                            dtype=torch.float64),
+             "exhaustive": grid}[case["kind"]]
+    scan = Scan(case["kind"], grid, case["dt"], 0.0, case["bins"], laser)
+    xs = torch.linspace(-0.2, 0.2, 24, dtype=torch.float64)
+    vox = VoxelGrid(xs, xs, torch.tensor([depth], dtype=torch.float64))
+    rho = torch.ones(1, 1, 24, 24, dtype=torch.float64) / 24 ** 2
+    tau = temporal_jitter(ThreeBounceOperator(scan, vox).A(rho), case["dt"])[0]
+    g = grid.numpy()
+    inner = (np.abs(g[..., 0]) < 0.15) & (np.abs(g[..., 1]) < 0.15)
+    return dict(transient=tau.numpy().astype(np.float32), grid=g,
+                laser=np.zeros((1, 1, 3)) if laser is None else laser.numpy(),
+                kind=case["kind"], delta_t=case["dt"], t_start=0.0,
+                depth=np.full(inner.shape, depth), mask=inner,
+                albedo=inner.astype(np.float64))
+
+
+def depth_bias(vol, z, truth: dict) -> float:
+    """Mean signed depth error (mm) on the true mask where the reconstruction's own mask
+    (0.5 of its peak) holds: positive is too deep."""
+    from baselines.maps import volume_maps
+
+    maps = volume_maps(vol, z, 0.5)
+    d = maps.depth[0].double().numpy()
+    m = truth["mask"].astype(bool) & maps.mask[0].numpy()
+    return float(np.mean(d[m] - truth["depth"][m])) * 1000 if m.any() else math.nan
 
 
 # ---------------------------------------------------------------------------- child
@@ -207,7 +255,8 @@ def child(spec: dict) -> dict:
     if rec.output_axes is not None and vol.shape[-2:] != scan.grid_shape:
         vol = resample_lateral(vol, rec.output_axes, scan.sensor_grid)
     rmse, psnr = errors(vol, rec.z, z)
-    return dict(build=statistics.median(builds), run=statistics.median(layer),
+    extra = {"bias_mm": depth_bias(vol, rec.z, z)} if spec.get("bias") else {}
+    return dict(**extra, build=statistics.median(builds), run=statistics.median(layer),
                 total=statistics.median([b + r for b, r in zip(builds, runs, strict=True)]),
                 first=first,
                 mem=peak, rmse_mm=rmse, psnr=psnr, shape=list(vol.shape),
@@ -241,14 +290,15 @@ def run_child(spec: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------- y-tal
-def run_ytal(py: str, npz: str, case: dict, methods, repeats: int) -> dict:
+def run_ytal(py: str, npz: str, case: dict, methods, repeats: int,
+             z_range: tuple[float, float] = Z_RANGE, bias: bool = False) -> dict:
     z = dict(np.load(npz))
     spacing = float(z["grid"][0, 1, 0] - z["grid"][0, 0, 0])
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "ytal_input.npz")
         extra = {"laser": z["laser"]} if str(z["kind"]) != "confocal" else {}
         np.savez(path, H=z["transient"], grid=z["grid"], delta_t=z["delta_t"], **extra,
-                 t_start=z["t_start"], zmin=Z_RANGE[0], zmax=Z_RANGE[1],
+                 t_start=z["t_start"], zmin=z_range[0], zmax=z_range[1],
                  planes=case["planes"], wavelength=2 * spacing, cycles=4.0)
         vols = os.path.join(tmp, "ytal_volumes.npz")
         cmd = [py, str(HERE / "ytal_driver.py"), path, "--methods", *methods,
@@ -265,6 +315,8 @@ def run_ytal(py: str, npz: str, case: dict, methods, repeats: int) -> dict:
             zs = torch.as_tensor(v.pop("z"))
             for m, vol in v.items():
                 out[m]["rmse_mm"], out[m]["psnr"] = errors(torch.as_tensor(vol)[None], zs, z)
+                if bias:
+                    out[m]["bias_mm"] = depth_bias(torch.as_tensor(vol)[None], zs, z)
     return out
 
 
@@ -288,6 +340,9 @@ def main() -> int:
                     help="interpreter with y-tal installed (env NLOSNET_YTAL_PYTHON)")
     ap.add_argument("--ytal-repeats", type=int, default=2)
     ap.add_argument("--no-skip-table", action="store_true")
+    ap.add_argument("--bias-table", action="store_true",
+                    help="also the depth bias on planes (forward model) of the cases given, "
+                    "and y-tal's with --ytal-python")
     ap.add_argument("--quick", action="store_true", help="2 repeats, 32x32 cases only")
     ap.add_argument("--json", help="also write all numbers to this JSON file")
     ap.add_argument("--child", help=argparse.SUPPRESS)
@@ -359,6 +414,31 @@ def main() -> int:
                 on, off = run_child(spec), run_child({**spec, "unfolded": True})
                 skip_rows.append((f"{method}: reciprocal pairs", on, off))
 
+        bias_rows = []  # (case, method, [bias per depth])
+        if args.bias_table:
+            ytal_bias = {"confocal": ["bp", "fbp"], "single_laser": ["bp", "fbp"],
+                         "exhaustive": ["bp", "fbp", "pf_dev"]}
+            for key in args.cases:
+                case = {**CASES[key], "planes": BIAS_PLANES}
+                per: dict = {}
+                for depth in BIAS_DEPTHS:
+                    path = os.path.join(tmp, f"bias_{key}_{depth}.npz")
+                    np.savez(path, **plane_capture(case, depth))
+                    zr = (depth - 0.05, depth + 0.05)
+                    for method in [m for m in BIAS_METHODS if m in args.methods]:
+                        r = run_child(dict(npz=path, method=method, repeats=1,
+                                           threads=args.threads, planes=BIAS_PLANES,
+                                           z_range=zr, bias=True))
+                        per.setdefault(method, []).append(r.get("bias_mm", math.nan))
+                    if args.ytal_python:
+                        yt = run_ytal(args.ytal_python, path, case, ytal_bias[case["kind"]], 1,
+                                      z_range=zr, bias=True)
+                        for m, entry in yt.items():
+                            per.setdefault(f"y-tal {m}", []).append(
+                                entry.get("bias_mm", math.nan))
+                    print(f"  bias {case['label']} at {depth} m", file=sys.stderr, flush=True)
+                bias_rows += [(key, m, v) for m, v in per.items()]
+
     # ------------------------------------------------------------------ tables
     print()
     print("## Classical reconstructions (fp32; times in s, memory in MB)")
@@ -425,6 +505,21 @@ def main() -> int:
                   f"{on['mem']:6.0f} | {off['mem']:7.0f} | {on['rmse_mm']:7.1f} | "
                   f"{off['rmse_mm']:8.1f} |")
             results["skip"].append(dict(skip=name, on=on, off=off))
+    if bias_rows:
+        print()
+        print(f"## Depth bias on planes (forward model, noise-free, {BIAS_PLANES} planes "
+              f"2.5 mm apart over +-5 cm; mean signed error over the plane's inner 0.3 m, mm; "
+              f"positive is too deep)")
+        print(f"| {'capture':24s} | {'method':13s} | "
+              + " | ".join(f"{d:>7.3f}" for d in BIAS_DEPTHS) + f" | {'mean':>6s} |")
+        print("|" + "|".join("-" * (w + 2) for w in (24, 13, *(7,) * len(BIAS_DEPTHS), 6))
+              + "|")
+        for key, method, vals in bias_rows:
+            mean = float(np.mean(vals)) if all(map(math.isfinite, vals)) else math.nan
+            print(f"| {CASES[key]['label']:24s} | {method:13s} | "
+                  + " | ".join(fmt(v, '7.2f') for v in vals) + f" | {fmt(mean, '6.2f')} |")
+            results.setdefault("bias", []).append(dict(case=key, method=method, bias_mm=vals,
+                                                       mean_mm=mean))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

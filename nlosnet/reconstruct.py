@@ -62,8 +62,9 @@ def default_method(capture: Capture) -> tuple[str, str]:
     single-laser captures get the fast phasor-field RSD (``bench/bench_near_range.py --kind
     single_laser``: 47.5 mm mean depth RMSE against 72.6 for ``pf`` and 298 for the LCT
     through moveout, in 0.45 s); exhaustive captures get phasor-field back-projection
-    (``pf``), which uses every laser-sensor pair through the full geometry where the others
-    see them through moveout.
+    (``pf``), which uses every laser-sensor pair through the full geometry (as ``rsd`` does,
+    at about its cost on 16 x 16 lasers x 16 x 16 sensors; the LCT, f-k and the solvers see
+    them through moveout).
 
     Returns
     -------
