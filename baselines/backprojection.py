@@ -163,6 +163,31 @@ def _window(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
     return torch.nn.functional.pad(win, (0, 1))
 
 
+def _bp_box(out: torch.Tensor, box: torch.Tensor, kbox: torch.Tensor,
+            wbox: torch.Tensor | None, shape) -> None:
+    """Add the back-projection of a box of live sensors to ``out`` ``(B, V)``: ``box``
+    ``(B, rows, cols, T' + 1)`` their traces, ``kbox`` / ``wbox`` ``(rows, cols, Z, Y, X)``
+    strided views of the plan's bin and weight tables."""
+    b, (yy, xx) = box.shape[0], shape[1:]
+    if box.is_complex():
+        # the phasor field gathers through the view itself, its traces broadcast over the
+        # voxels' lateral axes (on 32 x 32 x 256 at 32 planes 0.09 s against 0.19 for a
+        # complex gather on the copied index; a real gather runs faster on the copy below)
+        k = kbox.unsqueeze(0).expand(b, -1, -1, -1, -1, -1)
+        src = box[..., None, None].expand(-1, -1, -1, -1, yy, xx)
+        vals = src.gather(3, k)  # (B, rows, cols, Z, Y, X)
+        if wbox is not None:
+            vals = vals * wbox.to(box.real.dtype)
+        out.add_(vals.sum((1, 2)).reshape(b, -1))
+        return
+    m = box.shape[1] * box.shape[2]  # the index in one strided copy
+    k = kbox.reshape(m, -1)
+    vals = box.reshape(b, m, -1).gather(2, k.unsqueeze(0).expand(b, -1, -1))
+    if wbox is not None:
+        vals = vals * wbox.reshape(m, -1).to(box.real.dtype)
+    out.add_(vals.sum(1))
+
+
 def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
                 chunk_elements: int, skip: bool) -> torch.Tensor:
     """Lattice back-projection of one ``(B, T, H, W)`` block (one laser, or confocal)."""
@@ -187,7 +212,6 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     is_live[live] = True
     is_live = is_live.reshape(h, w)
     grid_data = data.reshape(b, h, w, -1)
-    zz, yy, xx = plan.shape
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
         cols = torch.nonzero(is_live[r0:r1].any(0)).flatten()
@@ -196,28 +220,12 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
         c0, c1 = int(cols[0]), int(cols[-1]) + 1
         if bool(is_live[r0:r1, c0:c1].all()):
             # a box of live sensors (whole rows, or every row's same run of columns): its
-            # indices are a strided view of the table, not looked up sensor by sensor
-            box = grid_data[:, r0:r1, c0:c1]
-            kbox = kview[r0:r1, c0:c1]
-            wbox = wview[r0:r1, c0:c1] if wview is not None else None
-            if tau.is_complex():
-                # the phasor field gathers through the view itself, its traces broadcast
-                # over the voxels' lateral axes (on 32 x 32 x 256 at 32 planes 0.09 s against
-                # 0.19 for a complex gather on the copied index; a real gather runs faster
-                # on the copied index below)
-                k = kbox.unsqueeze(0).expand(b, -1, -1, -1, -1, -1)
-                src = box[..., None, None].expand(-1, -1, -1, -1, yy, xx)
-                vals = src.gather(3, k)  # (B, rows, cols, Z, Y, X)
-                if wbox is not None:
-                    vals = vals * wbox.to(tau.real.dtype)
-                out.add_(vals.sum((1, 2)).reshape(b, n_vox))
-                continue
-            m = (r1 - r0) * (c1 - c0)  # the index in one strided copy
-            k = kbox.reshape(m, n_vox)
-            vals = box.reshape(b, m, -1).gather(2, k.unsqueeze(0).expand(b, -1, -1))
-            if wbox is not None:
-                vals = vals * wbox.reshape(m, n_vox).to(tau.real.dtype)
-            out.add_(vals.sum(1))
+            # indices are a strided view of the table, not looked up sensor by sensor; a row
+            # longer than a step is cut into runs of ``step`` columns
+            for b0 in range(c0, c1, step):
+                b1 = min(c1, b0 + step)
+                _bp_box(out, grid_data[:, r0:r1, b0:b1], kview[r0:r1, b0:b1],
+                        wview[r0:r1, b0:b1] if wview is not None else None, plan.shape)
             continue
         # scattered live sensors: their indices looked up, ``step`` at a time
         block = live[(live >= r0 * w) & (live < r1 * w)]

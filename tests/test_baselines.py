@@ -374,8 +374,8 @@ def test_confocal_lattice_bp_is_the_term_by_term_sum(dtype, weighting, cosines):
     """The confocal lattice kernel: boxes of live sensors (whole rows, or the same run of
     columns in every row of a step) take the table's view as their index (complex traces
     gather through it, real ones copy it), scattered live sensors look theirs up; steps of
-    one and of two rows, a batch, voxels half the pitch apart, against the term-by-term
-    sum."""
+    half a row, a row and two rows, a batch, voxels half the pitch apart, against the
+    term-by-term sum."""
     scan = Scan.confocal_wall(0.8, 4, 90, 0.0213, 0.05)  # no path on a bin edge
     vox = VoxelGrid(pixel_centres(0.8, 8), pixel_centres(0.8, 8),
                     torch.linspace(0.25, 0.6, 3, dtype=torch.float64))
@@ -395,9 +395,9 @@ def test_confocal_lattice_bp_is_the_term_by_term_sum(dtype, weighting, cosines):
         tau = tau.to(dtype)
         ref = _bp_by_the_formula(tau.to(torch.complex128 if dtype.is_complex
                                         else torch.float64), scan, vox, weighting, cosines)
-        for rows in (1, 2):  # sensors per step: one row (4 sensors), two rows
+        for step in (2, 4, 8):  # sensors per step: half a row, a row, two rows
             bp = BackProjection(scan, vox, weighting=weighting, wall_cosines=cosines,
-                                chunk_elements=rows * 4 * n_vox * 2)
+                                chunk_elements=step * n_vox * 2)
             assert bp._plan(torch.device("cpu")).lattice
             torch.testing.assert_close(bp(tau), ref.to(dtype), **tol)
 
