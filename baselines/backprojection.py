@@ -163,6 +163,16 @@ def _window(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
     return torch.nn.functional.pad(win, (0, 1))
 
 
+def _add_gathered(out: torch.Tensor, src: torch.Tensor, k: torch.Tensor,
+                  wgt: torch.Tensor | None) -> None:
+    """``out (B, V) += sum_p wgt[p, v] src[:, p, k[p, v]]``: ``src`` ``(B, P, T')`` traces,
+    ``k`` ``(P, V)`` their bins at every voxel, ``wgt`` ``(P, V)`` or ``None``."""
+    vals = src.gather(2, k.unsqueeze(0).expand(src.shape[0], -1, -1))
+    if wgt is not None:
+        vals = vals * wgt.to(src.real.dtype)
+    out.add_(vals.sum(1))
+
+
 def _bp_box(out: torch.Tensor, box: torch.Tensor, kbox: torch.Tensor,
             wbox: torch.Tensor | None, shape) -> None:
     """Add the back-projection of a box of live sensors to ``out`` ``(B, V)``: ``box``
@@ -181,11 +191,8 @@ def _bp_box(out: torch.Tensor, box: torch.Tensor, kbox: torch.Tensor,
         out.add_(vals.sum((1, 2)).reshape(b, -1))
         return
     m = box.shape[1] * box.shape[2]  # the index in one strided copy
-    k = kbox.reshape(m, -1)
-    vals = box.reshape(b, m, -1).gather(2, k.unsqueeze(0).expand(b, -1, -1))
-    if wbox is not None:
-        vals = vals * wbox.reshape(m, -1).to(box.real.dtype)
-    out.add_(vals.sum(1))
+    _add_gathered(out, box.reshape(b, m, -1), kbox.reshape(m, -1),
+                  None if wbox is None else wbox.reshape(m, -1))
 
 
 def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
@@ -232,11 +239,9 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
         for i in range(0, block.numel(), step):
             sel = block[i:i + step]
             cy, cx = sel // w, sel % w
-            k = kview[cy, cx].reshape(cy.numel(), n_vox)
-            vals = data[:, sel].gather(2, k.unsqueeze(0).expand(b, -1, -1))
-            if wview is not None:
-                vals = vals * wview[cy, cx].reshape(cy.numel(), n_vox).to(tau.real.dtype)
-            out.add_(vals.sum(1))
+            _add_gathered(out, data[:, sel], kview[cy, cx].reshape(cy.numel(), n_vox),
+                          None if wview is None else
+                          wview[cy, cx].reshape(cy.numel(), n_vox))
     return out.reshape(b, *plan.shape)
 
 
@@ -390,11 +395,10 @@ def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
         rl = r_s if r_l is None else r_l
         kf = torch.floor((rl + r_s - plan.t0) / scan.delta_t)
         k = torch.where((kf >= 0) & (kf < plan.n_win), kf, torch.full_like(kf, plan.n_win))
-        vals = data[:, p].gather(2, k.long().unsqueeze(0).expand(b, -1, -1))
+        wgt = None
         if plan.a != 0 or plan.c != 0:
             wgt = (rl * r_s) ** plan.a * (rl * r_s / z_v ** 2) ** plan.c
-            vals = vals * wgt.to(tau.real.dtype)
-        out.add_(vals.sum(1))
+        _add_gathered(out, data[:, p], k.long(), wgt)
     return out.reshape(b, *plan.shape)
 
 
@@ -417,7 +421,7 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool,
     out = None
     for li in range(lh * lw):
         block = tau[:, :, li // lw, li % lw]
-        if not (skip and not bool((block != 0).any())):
+        if not skip or bool((block != 0).any()):  # a laser without counts is skipped
             part = fn(block, plan, lasers[li], chunk_elements, skip)
             out = part if out is None else out + part
         report(li + 1, lh * lw, "lasers back-projected")
