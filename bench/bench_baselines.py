@@ -35,10 +35,11 @@ than the volume needs, as in the Stanford captures), and bp with half the scan p
 without and with skipping them; for bp and fbp also voxels over the volume only against
 every depth the window reaches; for bp and pf on the exhaustive case (when it runs) the
 reciprocal pairs folded against the same capture with its lasers listed in reverse order
-(nothing to fold). ``--bias-table`` adds each method's depth bias on noise-free planes of
-the forward model at four depths (40 planes 2.5 mm apart around each; y-tal's bp, fbp and,
-on exhaustive captures, pf_dev beside them with ``--ytal-python``): the 32-plane error
-columns above lie between planes 2.8 cm apart, where a bias of a few mm picks the plane.
+(nothing to fold). ``--bias-table`` adds each method's depth bias on noise-free planes
+rendered as the default scene is (:func:`plane_capture`) at four depths (40 planes 2.5 mm
+apart around each; y-tal's bp, fbp and, on exhaustive captures, pf_dev beside them with
+``--ytal-python``): the 32-plane error columns above lie between planes 2.8 cm apart, where
+a bias of a few mm picks the plane.
 With ``--ytal-python`` (an interpreter with y-tal 0.20 and
 pyfftw) y-tal runs on the same captures and the table gives our speed-up over y-tal's
 nearest method (its ``pf`` is RSD, on exhaustive captures its ``pf_dev`` with the virtual
@@ -98,67 +99,71 @@ BARS = {("conf64", "lct", ""): 0.5, ("conf64", "fk", ""): 0.8, ("conf64", "rsd",
         ("conf32", "fbp", "to 64^3"): 1.0}
 
 
+def case_geometry(case: dict):
+    """``(config, scan)`` of a case: the default configuration's geometry at the case's
+    size (a single laser 0.25 m right of the wall centre). An exhaustive case scans the
+    lasers over the sensors' own grid (a scanned grid, as the Zaragoza captures); its
+    config, for the ground truth, is the confocal one of that grid."""
+    from baselines import Scan
+    from nlosnet.geometry import CaptureGeometry
+
+    exhaustive = case["kind"] == "exhaustive"
+    cfg = CaptureGeometry(kind="confocal" if exhaustive else case["kind"],
+                          n_points=case["n"], n_bins=case["bins"], delta_t=case["dt"],
+                          laser_spot=(0.25, 0.0))
+    scan = cfg.template().to_scan()
+    if exhaustive:
+        scan = Scan("exhaustive", scan.sensor_grid, scan.delta_t, scan.t_start, scan.n_bins,
+                    scan.sensor_grid)
+    return cfg, scan
+
+
+def _capture_dict(case: dict, cfg, scan, transient, depth, mask, albedo) -> dict:
+    """What a measurement child reads (:func:`child`): the transient, its geometry and its
+    ground truth."""
+    laser = np.zeros((1, 1, 3)) if scan.laser_grid is None else scan.laser_grid.numpy()
+    return dict(transient=transient, grid=scan.sensor_grid.numpy(), laser=laser,
+                kind=case["kind"], delta_t=cfg.delta_t, t_start=cfg.t_start, depth=depth,
+                mask=mask, albedo=albedo)
+
+
 def make_capture(case: dict, seed: int = 0):
     """Noisy capture and ground truth of the default scene for one case."""
     import torch
 
     from baselines.filters import temporal_jitter
     from nlosnet.default_scene import render_scene, render_transient, scene_ground_truth
-    from nlosnet.geometry import CaptureGeometry
 
-    exhaustive = case["kind"] == "exhaustive"
-    # an exhaustive case scans the lasers over the sensors' own grid (a scanned grid, as
-    # the Zaragoza captures); its ground truth is the confocal geometry's of that grid
-    cfg = CaptureGeometry(kind="confocal" if exhaustive else case["kind"],
-                        n_points=case["n"], n_bins=case["bins"], delta_t=case["dt"],
-                        laser_spot=(0.25, 0.0))
-    if exhaustive:
-        from baselines import Scan
-
-        grid = cfg.template().sensor_grid_xyz
-        scan = Scan("exhaustive", torch.as_tensor(grid), cfg.delta_t, cfg.t_start, cfg.n_bins,
-                    torch.as_tensor(grid))
-        clean, laser = render_transient(scan, wall_size=cfg.wall_size), grid
+    cfg, scan = case_geometry(case)
+    if scan.kind == "exhaustive":
+        clean = render_transient(scan, wall_size=cfg.wall_size)
     else:
-        cap = render_scene(config=cfg, photons_per_point=None)
-        clean, grid = cap.transient, cap.sensor_grid_xyz
-        laser = np.zeros((1, 1, 3)) if cap.laser_grid_xyz is None else cap.laser_grid_xyz
+        clean = render_scene(config=cfg, photons_per_point=None).transient
     tau = temporal_jitter(torch.as_tensor(clean, dtype=torch.float64)[None], cfg.delta_t)[0]
     tau = tau * (1e4 / tau.sum(0).mean())  # 1e4 photons per scan point (per pair)
     g = torch.Generator().manual_seed(seed)
     noisy = torch.poisson(tau, generator=g).numpy().astype(np.float32)
-    depth, mask, albedo = scene_ground_truth(config=cfg)
-    return dict(transient=noisy, grid=grid, laser=laser, kind=case["kind"],
-                delta_t=cfg.delta_t, t_start=cfg.t_start, depth=depth, mask=mask,
-                albedo=albedo)
+    return _capture_dict(case, cfg, scan, noisy, *scene_ground_truth(config=cfg))
 
 
 def plane_capture(case: dict, depth: float) -> dict:
-    """Noise-free capture of a 0.4 m square plane parallel to the wall at ``depth`` (24 x 24
-    points of the forward model, the 60 ps jitter), on the case's geometry; its ground
-    truth is the depth over the plane's inner 0.3 m (away from its edges)."""
+    """Noise-free capture of a 0.4 m square plane parallel to the wall at ``depth`` (the
+    default scene's renderer, :func:`nlosnet.default_scene.render_transient`, and the 60 ps
+    jitter) on the case's geometry; its ground truth is the depth over the plane's inner
+    0.3 m (away from its edges)."""
     import torch
 
-    from baselines import Scan, ThreeBounceOperator, VoxelGrid
     from baselines.filters import temporal_jitter
-    from baselines.geometry import wall_grid
+    from nlosnet.default_scene import render_transient
 
-    grid = wall_grid(1.0, case["n"])
-    laser = {"confocal": None, "single_laser": torch.tensor([[[0.25, 0.0, 0.0]]],
-                                                            dtype=torch.float64),
-             "exhaustive": grid}[case["kind"]]
-    scan = Scan(case["kind"], grid, case["dt"], 0.0, case["bins"], laser)
-    xs = torch.linspace(-0.2, 0.2, 24, dtype=torch.float64)
-    vox = VoxelGrid(xs, xs, torch.tensor([depth], dtype=torch.float64))
-    rho = torch.ones(1, 1, 24, 24, dtype=torch.float64) / 24 ** 2
-    tau = temporal_jitter(ThreeBounceOperator(scan, vox).A(rho), case["dt"])[0]
-    g = grid.numpy()
+    cfg, scan = case_geometry(case)
+    clean = render_transient(scan, rects=((-0.2, 0.2, -0.2, 0.2, depth, 1.0),),
+                             wall_size=cfg.wall_size)
+    tau = temporal_jitter(torch.as_tensor(clean)[None], cfg.delta_t)[0]
+    g = scan.sensor_grid.numpy()
     inner = (np.abs(g[..., 0]) < 0.15) & (np.abs(g[..., 1]) < 0.15)
-    return dict(transient=tau.numpy().astype(np.float32), grid=g,
-                laser=np.zeros((1, 1, 3)) if laser is None else laser.numpy(),
-                kind=case["kind"], delta_t=case["dt"], t_start=0.0,
-                depth=np.full(inner.shape, depth), mask=inner,
-                albedo=inner.astype(np.float64))
+    return _capture_dict(case, cfg, scan, tau.numpy().astype(np.float32),
+                         np.full(inner.shape, depth), inner, inner.astype(np.float64))
 
 
 def depth_bias(vol, z, truth: dict) -> float:
@@ -507,7 +512,8 @@ def main() -> int:
             results["skip"].append(dict(skip=name, on=on, off=off))
     if bias_rows:
         print()
-        print(f"## Depth bias on planes (forward model, noise-free, {BIAS_PLANES} planes "
+        print(f"## Depth bias on planes (the default scene's forward model with its cosines, "
+              f"noise-free, {BIAS_PLANES} planes "
               f"2.5 mm apart over +-5 cm; mean signed error over the plane's inner 0.3 m, mm; "
               f"positive is too deep)")
         print(f"| {'capture':24s} | {'method':13s} | "
