@@ -29,14 +29,12 @@ def write_ytal_file(path: str, z: dict) -> None:
     import h5py
 
     exhaustive = z["H"].ndim == 5
-    if exhaustive:
-        H = np.ascontiguousarray(z["H"].transpose(0, 2, 1, 4, 3))  # (T, Lx, Ly, Sx, Sy)
-        lgrid = np.ascontiguousarray(z["laser"].transpose(1, 0, 2))  # (Lx, Ly, 3)
-    else:
-        H = np.ascontiguousarray(z["H"].transpose(0, 2, 1))  # (T, Sx, Sy)
+    # (T, Lx, Ly, Sx, Sy) or (T, Sx, Sy)
+    H = np.ascontiguousarray(z["H"].transpose(0, 2, 1, 4, 3) if exhaustive
+                             else z["H"].transpose(0, 2, 1))
     grid = np.ascontiguousarray(z["grid"].transpose(1, 0, 2))  # (Sx, Sy, 3)
-    if not exhaustive:  # confocal (the laser on every sensor spot) or one laser (1, 1, 3)
-        lgrid = np.ascontiguousarray(z["laser"].transpose(1, 0, 2)) if "laser" in z else grid
+    # the laser spots (Lx, Ly, 3); a confocal capture's (no laser given) are its sensors'
+    lgrid = np.ascontiguousarray(z["laser"].transpose(1, 0, 2)) if "laser" in z else grid
     normals = np.zeros_like(grid)
     normals[..., 2] = 1.0
     lnormals = np.zeros_like(lgrid)
