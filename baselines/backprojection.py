@@ -154,13 +154,46 @@ def live_traces(tau: torch.Tensor, skip: bool) -> torch.Tensor:
     return (flat != 0).any(1).any(0)
 
 
-def _window(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
-    """``(B, P, T' + 1)`` traces in the plan's bin window with a trailing zero bin."""
-    b = tau.shape[0]
-    win = tau[:, plan.k0:plan.k1].reshape(b, plan.n_win, -1).transpose(1, 2)
+def _time_last(x: torch.Tensor, plan: _Plan, lead: int, trail: int, trace_filter,
+               skip: bool) -> torch.Tensor:
+    """``(..., T) -> (..., lead + T' + trail)``: traces (time last, any strides) in the plan's
+    bin window, ``lead`` and ``trail`` zero bins around it, in one copy. ``trace_filter`` (a
+    map of ``(n, T)`` traces along time, e.g. the phasor field's wavelet) is applied to the
+    whole traces first; with ``skip`` the traces without counts are left out of it and stay
+    zero."""
+    shape, n_out = x.shape[:-1], lead + plan.n_win + trail
+    live = None
+    if trace_filter is not None:
+        rows = x.reshape(-1, x.shape[-1])
+        if skip:
+            live = torch.nonzero((rows != 0).any(-1)).flatten()
+            if live.numel() == rows.shape[0]:
+                live = None
+        src = trace_filter(rows if live is None else rows[live])[:, plan.k0:plan.k1]
+    else:
+        src = x[..., plan.k0:plan.k1]
     if plan.bin_weight is not None:
-        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.real.dtype)
-    return torch.nn.functional.pad(win, (0, 1))
+        src = src * plan.bin_weight.to(device=x.device, dtype=src.real.dtype)
+    if live is not None:  # the traces without counts: zero
+        out = torch.zeros(math.prod(shape), n_out, dtype=src.dtype, device=x.device)
+        out[live, lead:lead + plan.n_win] = src
+        return out.reshape(*shape, n_out)
+    src = src.reshape(*shape, plan.n_win)
+    if torch.is_grad_enabled() and src.requires_grad:
+        return torch.nn.functional.pad(src, (lead, trail))
+    out = torch.empty(*shape, n_out, dtype=src.dtype, device=x.device)
+    out[..., lead:lead + plan.n_win] = src
+    out[..., :lead] = 0
+    out[..., lead + plan.n_win:] = 0
+    return out
+
+
+def _window(tau: torch.Tensor, plan: _Plan, trace_filter=None,
+            skip: bool = False) -> torch.Tensor:
+    """``(B, P, T' + 1)`` traces in the plan's bin window with a trailing zero bin
+    (:func:`_time_last`)."""
+    b, t = tau.shape[:2]
+    return _time_last(tau.reshape(b, t, -1).transpose(1, 2), plan, 0, 1, trace_filter, skip)
 
 
 def _add_gathered(out: torch.Tensor, src: torch.Tensor, k: torch.Tensor,
@@ -196,19 +229,19 @@ def _bp_box(out: torch.Tensor, box: torch.Tensor, kbox: torch.Tensor,
 
 
 def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
-                chunk_elements: int, skip: bool) -> torch.Tensor:
+                chunk_elements: int, skip: bool, trace_filter=None) -> torch.Tensor:
     """Lattice back-projection of one ``(B, T, H, W)`` block (one laser, or confocal)."""
     if laser is not None:  # a laser's block: the pairs' kernel, every sensor
-        out = _bp_pairs(_pair_traces(tau[:, :, None, None], plan), plan,
+        out = _bp_pairs(_pair_traces(tau[:, :, None, None], plan, trace_filter, skip), plan,
                         laser[None], None, chunk_elements, skip)
         return out.reshape(tau.shape[0], *plan.shape)
     b = tau.shape[0]
     h, w = plan.scan.grid_shape
     n_vox = math.prod(plan.shape)
     tau_f = tau.flip(-1, -2)  # flipped sensor order matches the positive-stride table views
-    data = _window(tau_f, plan)
+    data = _window(tau_f, plan, trace_filter, skip)
     live = torch.nonzero(live_traces(tau_f, skip)).flatten()
-    out = torch.zeros(b, n_vox, dtype=tau.dtype, device=tau.device)
+    out = torch.zeros(b, n_vox, dtype=data.dtype, device=tau.device)
     if live.numel() == 0:
         return out.reshape(b, *plan.shape)
     kview = plan.view(plan.k_table)
@@ -248,18 +281,14 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
 PAIR_CHUNK = 1 << 18  # terms per step of the pairs' kernel: its buffers stay in cache
 
 
-def _pair_traces(tau: torch.Tensor, plan: _Plan) -> torch.Tensor:
+def _pair_traces(tau: torch.Tensor, plan: _Plan, trace_filter=None,
+                 skip: bool = False) -> torch.Tensor:
     """``(B, T, Lh, Lw, H, W) -> (L, B, S, T' + 2)``: each laser's traces in the plan's bin
-    window, a zero bin at each end (where paths outside the window land); one copy."""
-    b, lh, lw, h, w = tau.shape[0], *tau.shape[2:]
-    win = tau[:, plan.k0:plan.k1].reshape(b, plan.n_win, lh * lw, h * w).permute(2, 0, 3, 1)
-    if plan.bin_weight is not None:
-        win = win * plan.bin_weight.to(device=tau.device, dtype=tau.real.dtype)
-    out = torch.empty(lh * lw, b, h * w, plan.n_win + 2, dtype=tau.dtype, device=tau.device)
-    out[..., 1:-1] = win
-    out[..., 0] = 0
-    out[..., -1] = 0
-    return out
+    window, a zero bin at each end (where paths outside the window land); one copy
+    (:func:`_time_last`)."""
+    b, t, lh, lw, h, w = tau.shape
+    rows = tau.reshape(b, t, lh * lw, h * w).permute(2, 0, 3, 1)  # (L, B, S, T)
+    return _time_last(rows, plan, 1, 1, trace_filter, skip)
 
 
 LEGS_CACHED = 1 << 25  # sensor x voxel terms up to which a plan keeps the sensors' legs
@@ -376,14 +405,14 @@ def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
 
 
 def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
-                chunk_elements: int, skip: bool) -> torch.Tensor:
+                chunk_elements: int, skip: bool, trace_filter=None) -> torch.Tensor:
     """General back-projection of one ``(B, T, H, W)`` block: any grids."""
     b = tau.shape[0]
     scan = plan.scan
     n_vox = math.prod(plan.shape)
-    data = _window(tau, plan)
+    data = _window(tau, plan, trace_filter, skip)
     live = torch.nonzero(live_traces(tau, skip)).flatten()
-    out = torch.zeros(b, n_vox, dtype=tau.dtype, device=tau.device)
+    out = torch.zeros(b, n_vox, dtype=data.dtype, device=tau.device)
     pts = plan.vox.to(device=tau.device).points().reshape(-1, 3)
     s_all = scan.sensor_grid.reshape(-1, 3).to(tau.device)
     r_l = None if laser is None else (pts - laser.to(pts)).norm(dim=-1)[None]
@@ -403,7 +432,7 @@ def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
 
 
 def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool,
-         folded: bool = False) -> torch.Tensor:
+         folded: bool = False, trace_filter=None) -> torch.Tensor:
     scan = plan.scan
     if tau.is_complex():  # the phasor field (baselines.phasor): check its real view
         scan.check(tau.real)
@@ -411,22 +440,24 @@ def _run(tau: torch.Tensor, plan: _Plan, chunk_elements: int, skip: bool,
         tau = scan.check(tau)
     fn = _bp_lattice if plan.lattice else _bp_generic
     if scan.kind == "confocal":
-        return fn(tau, plan, None, chunk_elements, skip)
+        return fn(tau, plan, None, chunk_elements, skip, trace_filter)
     lasers = scan.lasers()
     if scan.kind == "single_laser":
-        return fn(tau, plan, lasers[0], chunk_elements, skip)
+        return fn(tau, plan, lasers[0], chunk_elements, skip, trace_filter)
     if plan.lattice:
-        return _bp_exhaustive(tau, plan, lasers, chunk_elements, skip, folded)
+        return _bp_exhaustive(tau, plan, lasers, chunk_elements, skip, folded, trace_filter)
     lh, lw = scan.laser_shape
     out = None
     for li in range(lh * lw):
         block = tau[:, :, li // lw, li % lw]
         if not skip or bool((block != 0).any()):  # a laser without counts is skipped
-            part = fn(block, plan, lasers[li], chunk_elements, skip)
+            part = fn(block, plan, lasers[li], chunk_elements, skip, trace_filter)
             out = part if out is None else out + part
         report(li + 1, lh * lw, "lasers back-projected")
     if out is None:
-        out = torch.zeros(tau.shape[0], *plan.shape, dtype=tau.dtype, device=tau.device)
+        dtype = tau.dtype if trace_filter is None else \
+            trace_filter(tau.new_zeros(1, tau.shape[1])).dtype
+        out = torch.zeros(tau.shape[0], *plan.shape, dtype=dtype, device=tau.device)
     return out
 
 
@@ -451,7 +482,7 @@ def fold_reciprocal(tau: torch.Tensor) -> torch.Tensor:
 
 
 def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_elements: int,
-                   skip: bool, folded: bool = False) -> torch.Tensor:
+                   skip: bool, folded: bool = False, trace_filter=None) -> torch.Tensor:
     """Exhaustive back-projection on the lattice (:func:`_bp_pairs`). Where the lasers lie on
     the sensors' own spots, a pair and its reciprocal (laser and sensor swapped) have the same
     path to every voxel and the same weight, so their traces are added
@@ -460,7 +491,8 @@ def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_e
     same = reciprocal_grid(plan.scan)
     if same and not folded:
         tau = fold_reciprocal(tau)
-    out = _bp_pairs(_pair_traces(tau, plan), plan, lasers, same or None, chunk_elements, skip)
+    out = _bp_pairs(_pair_traces(tau, plan, trace_filter, skip), plan, lasers, same or None,
+                    chunk_elements, skip)
     return out.reshape(tau.shape[0], *plan.shape)
 
 
@@ -501,8 +533,11 @@ class BackProjection(nn.Module):
 
     Parameters are those of :func:`backproject`. ``forward(tau)`` returns ``(B, Z, Y, X)``;
     ``forward(tau, folded=True)`` takes traces already folded (:func:`fold_reciprocal`: a
-    caller that filters the traces first, as :class:`baselines.phasor.PhasorBackProjection`,
-    folds the real ones and filters half as many).
+    caller that filters the traces, as :class:`baselines.phasor.PhasorBackProjection`, folds
+    the real ones and filters half as many); ``forward(tau, trace_filter=f)`` back-projects
+    every trace filtered along time by ``f``, a linear map of ``(n, T)`` traces (the phasor
+    field's wavelet), applied where the traces are laid out time-last for the gathers
+    (one copy fewer than filtering ``tau`` first; traces without counts are left out).
     """
 
     def __init__(self, scan: Scan, voxels: VoxelGrid, *, weighting: str = "none",
@@ -524,14 +559,17 @@ class BackProjection(nn.Module):
                                          self.wall_cosines, device)
         return self._plans[key]
 
-    def forward(self, tau: torch.Tensor, folded: bool = False) -> torch.Tensor:
+    def forward(self, tau: torch.Tensor, folded: bool = False,
+                trace_filter=None) -> torch.Tensor:
         """``folded``: ``tau`` is already :func:`fold_reciprocal`'s (an exhaustive scan on a
-        reciprocal grid, :func:`reciprocal_grid`), so it is not folded again."""
+        reciprocal grid, :func:`reciprocal_grid`), so it is not folded again;
+        ``trace_filter``: a map of ``(n, T)`` traces along time applied to every trace first
+        (class docstring)."""
         if folded and not reciprocal_grid(self.scan):
             raise ValueError("folded: only an exhaustive scan whose laser grid is its sensor "
                              "grid has reciprocal pairs to fold")
         return _run(tau, self._plan(tau.device), self.chunk_elements,
-                    self.skip_empty and not tau.requires_grad, folded)
+                    self.skip_empty and not tau.requires_grad, folded, trace_filter)
 
 
 class FilteredBackProjection(nn.Module):

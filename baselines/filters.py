@@ -119,22 +119,37 @@ def morlet_band(n_fft: int, delta_t: float, wavelength: float, cycles: float,
     return idx
 
 
+def fast_len(n: int) -> int:
+    """Smallest ``m >= n`` whose prime factors are 2, 3 and 5."""
+    m = max(1, int(n))
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+        m += 1
+
+
 def morlet_filter(tau: torch.Tensor, delta_t: float, wavelength: float, cycles: float = 4.0,
                   dim: int = 1) -> torch.Tensor:
     """Complex Morlet-filtered transient (the phasor field), same shape, complex dtype.
 
-    Convolution along ``dim`` (time) through a zero-padded FFT, so there is no wrap-around.
+    Convolution along ``dim`` (time) through a zero-padded FFT, so there is no wrap-around
+    (the wavelet's +-4 sigma on either side; the FFT's length the next of :func:`fast_len`).
     """
     n = tau.shape[dim]
     sigma = morlet_sigma(wavelength, cycles)
-    n_fft = n + 2 * math.ceil(4 * sigma / delta_t) + 1
+    n_fft = fast_len(n + 2 * math.ceil(4 * sigma / delta_t) + 1)
     spec = torch.fft.fft(tau.to(torch.promote_types(tau.dtype, torch.float32)), n=n_fft,
                          dim=dim)
     f = torch.fft.fftfreq(n_fft, d=delta_t, dtype=torch.float64, device=tau.device)
     w = morlet_spectrum(f, wavelength, cycles).to(spec.real.dtype)
     shape = [1] * tau.ndim
     shape[dim] = n_fft
-    out = torch.fft.ifft(spec * w.view(shape), dim=dim)
+    spec = spec.mul_(w.view(shape)) if not spec.requires_grad else spec * w.view(shape)
+    out = torch.fft.ifft(spec, dim=dim)
     return out.narrow(dim, 0, n)
 
 

@@ -24,8 +24,9 @@ import math
 import torch
 from torch import nn
 
+from baselines.filters import fast_len
 from baselines.geometry import Scan, plane_centres
-from baselines.lct import confocal_axes, fast_len, interp_matrix
+from baselines.lct import confocal_axes, interp_matrix
 
 
 def safe_sqrt(x: torch.Tensor) -> torch.Tensor:

@@ -35,24 +35,12 @@ import math
 import torch
 from torch import nn
 
+from baselines.filters import fast_len
 from baselines.geometry import Scan, plane_centres
 from baselines.linear import LinearOperator
 
 RADIOMETRY = ("diffuse", "retroreflective")
 IMPLS = ("fft", "matmul")
-
-
-def fast_len(n: int) -> int:
-    """Smallest ``m >= n`` whose prime factors are 2, 3 and 5."""
-    m = max(1, int(n))
-    while True:
-        k = m
-        for p in (2, 3, 5):
-            while k % p == 0:
-                k //= p
-        if k == 1:
-            return m
-        m += 1
 
 
 def confocal_axes(scan: Scan, method: str):

@@ -108,33 +108,20 @@ class PhasorBackProjection(nn.Module):
         if folded:
             tau = fold_reciprocal(tau)
         cdt = torch.complex128 if tau.dtype == torch.float64 else torch.complex64
-        ph = self._filtered(tau, cdt)
-        v = self.bp(ph, folded=folded)  # one complex gather per term instead of two real ones
+
+        def wavelet(rows: torch.Tensor) -> torch.Tensor:  # (n, T) -> (n, T) complex
+            return morlet_filter(rows, self.scan.delta_t, self.wavelength, self.cycles,
+                                 dim=-1).to(cdt)
+
+        # the wavelet applied where BP lays the traces out time-last (one complex gather per
+        # term instead of two real ones; traces without counts are left out of the filter)
+        v = self.bp(tau, folded=folded, trace_filter=wavelet)
         # tiny floor: the magnitude's gradient is 0, not NaN, where a voxel gets no signal;
         # subtracting its root keeps a voxel without signal at exactly 0 (a zero capture
         # gives a zero volume, not a uniform 1e-19 that normalises to a full mask)
         mag2 = v.real ** 2 + v.imag ** 2
         tiny = torch.finfo(mag2.dtype).tiny
         return (torch.sqrt(mag2 + tiny) - tiny ** 0.5).to(tau.dtype)
-
-    def _filtered(self, tau: torch.Tensor, cdt) -> torch.Tensor:
-        """The phasor field ``(B, T, ...)`` complex: each trace filtered by the wavelet along
-        time; traces without counts in any batch item (empty scan points, the zero half of
-        folded pairs) are left out of the filter and stay zero (not under autograd)."""
-        b, t = tau.shape[:2]
-        flat = tau.reshape(b, t, -1)
-        live = None
-        if not (torch.is_grad_enabled() and tau.requires_grad):  # BP's own test of a trace
-            live = torch.nonzero(live_traces(tau, True)).flatten()
-            if live.numel() == flat.shape[-1]:
-                live = None
-        if live is None:
-            ph = morlet_filter(flat, self.scan.delta_t, self.wavelength, self.cycles, dim=1)
-            return ph.to(cdt).reshape(tau.shape)
-        ph = torch.zeros(flat.shape, dtype=cdt, device=tau.device)
-        ph[:, :, live] = morlet_filter(flat[:, :, live], self.scan.delta_t, self.wavelength,
-                                       self.cycles, dim=1).to(cdt)
-        return ph.reshape(tau.shape)
 
 
 # ---------------------------------------------------------------------------- RSD

@@ -52,6 +52,7 @@ y-tal==0.20.0 pyfftw``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -94,6 +95,12 @@ SKIP_Z = (0.45, 0.95)
 BIAS_DEPTHS = (0.513, 0.547, 0.582, 0.618)
 BIAS_PLANES = 40
 BIAS_METHODS = ("bp", "fbp", "pf", "rsd", "lct", "fk")
+# the Mitsuba table (--mitsuba-table): these check-set scenes (data_gen/checkset/scenes.yaml)
+# rendered by Mitsuba at each case's geometry, noised as the default scene is
+MITSUBA_SCENES = ("plane_0.55", "steps", "sphere", "several")
+MITSUBA_SPP = 1024
+YTAL_WANT = {"conf32": ["bp", "fbp", "pf", "fk"], "conf64": ["pf", "fk"],
+             "single32": ["bp", "fbp"], "exh16": ["bp", "fbp", "pf_dev"]}
 # (case, method, variant label, options); bars: (case, method, variant) -> seconds (total)
 BARS = {("conf64", "lct", ""): 0.5, ("conf64", "fk", ""): 0.8, ("conf64", "rsd", ""): 1.5,
         ("conf32", "fbp", "to 64^3"): 1.0}
@@ -129,9 +136,6 @@ def _capture_dict(case: dict, cfg, scan, transient, depth, mask, albedo) -> dict
 
 def make_capture(case: dict, seed: int = 0):
     """Noisy capture and ground truth of the default scene for one case."""
-    import torch
-
-    from baselines.filters import temporal_jitter
     from nlosnet.default_scene import render_scene, render_transient, scene_ground_truth
 
     cfg, scan = case_geometry(case)
@@ -139,11 +143,42 @@ def make_capture(case: dict, seed: int = 0):
         clean = render_transient(scan, wall_size=cfg.wall_size)
     else:
         clean = render_scene(config=cfg, photons_per_point=None).transient
-    tau = temporal_jitter(torch.as_tensor(clean, dtype=torch.float64)[None], cfg.delta_t)[0]
-    tau = tau * (1e4 / tau.sum(0).mean())  # 1e4 photons per scan point (per pair)
+    return _capture_dict(case, cfg, scan, _noisy(clean, cfg.delta_t, seed),
+                         *scene_ground_truth(config=cfg))
+
+
+def _noisy(clean, delta_t: float, seed: int) -> np.ndarray:
+    """The bench's measurement: the 60 ps jitter, then Poisson counts at 1e4 photons per scan
+    point (per pair) on average."""
+    import torch
+
+    from baselines.filters import temporal_jitter
+
+    tau = temporal_jitter(torch.as_tensor(clean, dtype=torch.float64)[None], delta_t)[0]
+    tau = tau * (1e4 / tau.sum(0).mean())
     g = torch.Generator().manual_seed(seed)
-    noisy = torch.poisson(tau, generator=g).numpy().astype(np.float32)
-    return _capture_dict(case, cfg, scan, noisy, *scene_ground_truth(config=cfg))
+    return torch.poisson(tau, generator=g).numpy().astype(np.float32)
+
+
+def mitsuba_capture(case: dict, name: str, seed: int = 0) -> dict:
+    """A check-set scene (:data:`MITSUBA_SCENES`) rendered by Mitsuba
+    (:func:`data_gen.render.render`, ``MITSUBA_SPP`` samples) at the case's geometry, noised
+    as :func:`make_capture`'s; its ground truth is the renderer's."""
+    from data_gen.checkset import load_scenes, scene_spec
+    from data_gen.render import render
+
+    cfg, scan = case_geometry(case)
+    entry = next(e for e in load_scenes() if e["name"] == name)
+    spec = scene_spec(entry, dataclasses.replace(cfg, kind="confocal"), MITSUBA_SPP)
+    spec["capture"]["kind"] = case["kind"]
+    if case["kind"] == "single_laser":
+        spec["capture"]["laser_spot"] = list(cfg.laser_spot)
+    out = render(spec, seed)
+    laser = np.zeros((1, 1, 3)) if out["laser_grid"] is None else out["laser_grid"]
+    return dict(transient=_noisy(out["transient"], cfg.delta_t, seed),
+                grid=out["sensor_grid"], laser=laser, kind=case["kind"], delta_t=cfg.delta_t,
+                t_start=cfg.t_start, depth=out["depth"].astype(np.float64),
+                mask=out["mask"], albedo=out["albedo"].astype(np.float64))
 
 
 def plane_capture(case: dict, depth: float) -> dict:
@@ -348,6 +383,10 @@ def main() -> int:
     ap.add_argument("--bias-table", action="store_true",
                     help="also the depth bias on planes (forward model) of the cases given, "
                     "and y-tal's with --ytal-python")
+    ap.add_argument("--mitsuba-table", action="store_true",
+                    help="also every method's depth error on check-set scenes rendered by "
+                    "Mitsuba (MITSUBA_SCENES) at the cases given, and y-tal's with "
+                    "--ytal-python")
     ap.add_argument("--quick", action="store_true", help="2 repeats, 32x32 cases only")
     ap.add_argument("--json", help="also write all numbers to this JSON file")
     ap.add_argument("--child", help=argparse.SUPPRESS)
@@ -382,10 +421,8 @@ def main() -> int:
                 rows.append((key, method, variant, r))
                 print(f"  {case['label']:24s} {method:4s} {variant:8s} "
                       f"total {fmt(r.get('total'))} s", file=sys.stderr, flush=True)
-            if args.ytal_python and key in ("conf32", "conf64", "single32", "exh16"):
-                want = {"conf32": ["bp", "fbp", "pf", "fk"], "conf64": ["pf", "fk"],
-                        "single32": ["bp", "fbp"], "exh16": ["bp", "fbp", "pf_dev"]}[key]
-                ytal[key] = run_ytal(args.ytal_python, npz[key], case, want,
+            if args.ytal_python and key in YTAL_WANT:
+                ytal[key] = run_ytal(args.ytal_python, npz[key], case, YTAL_WANT[key],
                                      1 if key == "conf64" else args.ytal_repeats)
         skip_rows = []
         if not args.no_skip_table:
@@ -443,6 +480,25 @@ def main() -> int:
                                 entry.get("bias_mm", math.nan))
                     print(f"  bias {case['label']} at {depth} m", file=sys.stderr, flush=True)
                 bias_rows += [(key, m, v) for m, v in per.items()]
+
+        mitsuba_rows = []  # (case, method, [depth RMSE per scene])
+        if args.mitsuba_table:
+            for key in [k for k in args.cases if k != "conf64"]:
+                case, per = CASES[key], {}
+                for name in MITSUBA_SCENES:
+                    path = os.path.join(tmp, f"mitsuba_{key}_{name}.npz")
+                    np.savez(path, **mitsuba_capture(case, name))
+                    for method in args.methods:
+                        r = run_child(dict(npz=path, method=method, repeats=1,
+                                           threads=args.threads, planes=case["planes"]))
+                        per.setdefault(method, []).append(r.get("rmse_mm", math.nan))
+                    if args.ytal_python:
+                        yt = run_ytal(args.ytal_python, path, case, YTAL_WANT[key], 1)
+                        for m, entry in yt.items():
+                            per.setdefault(f"y-tal {m}", []).append(
+                                entry.get("rmse_mm", math.nan))
+                    print(f"  mitsuba {case['label']} {name}", file=sys.stderr, flush=True)
+                mitsuba_rows += [(key, m, v) for m, v in per.items()]
 
     # ------------------------------------------------------------------ tables
     print()
@@ -526,6 +582,20 @@ def main() -> int:
                   + " | ".join(fmt(v, '7.2f') for v in vals) + f" | {fmt(mean, '6.2f')} |")
             results.setdefault("bias", []).append(dict(case=key, method=method, bias_mm=vals,
                                                        mean_mm=mean))
+    if mitsuba_rows:
+        print()
+        print(f"## Depth RMSE on Mitsuba renders (check-set scenes, {MITSUBA_SPP} spp, the "
+              f"jitter and 1e4 photons per scan point; the cases' planes; mm on the true mask)")
+        print(f"| {'capture':24s} | {'method':13s} | "
+              + " | ".join(f"{n:>10s}" for n in MITSUBA_SCENES) + f" | {'mean':>6s} |")
+        print("|" + "|".join("-" * (w + 2) for w in (24, 13, *(10,) * len(MITSUBA_SCENES),
+                                                     6)) + "|")
+        for key, method, vals in mitsuba_rows:
+            mean = float(np.mean(vals)) if all(map(math.isfinite, vals)) else math.nan
+            print(f"| {CASES[key]['label']:24s} | {method:13s} | "
+                  + " | ".join(fmt(v, '10.1f') for v in vals) + f" | {fmt(mean, '6.1f')} |")
+            results.setdefault("mitsuba", []).append(dict(case=key, method=method,
+                                                          rmse_mm=vals, mean_mm=mean))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

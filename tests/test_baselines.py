@@ -457,6 +457,54 @@ def test_pf_on_a_reciprocal_grid_filters_the_folded_pairs():
         BackProjection(other, vox)(tau, folded=True)
 
 
+@pytest.mark.parametrize("case", ["confocal", "confocal_generic", "single_laser",
+                                  "exhaustive", "exhaustive_unfolded", "exhaustive_generic"])
+@pytest.mark.parametrize("weighting,cosines", [("none", False), ("diffuse", False),
+                                               ("diffuse", True)])
+def test_bp_with_a_trace_filter_is_bp_of_the_filtered_traces(case, weighting, cosines):
+    """``trace_filter`` applies a map along time to every trace where BP lays them out
+    time-last: the same volume as back-projecting the filtered transient, on every path
+    (lattice and general, confocal with its per-bin weights, one laser, reciprocal and
+    unfolded pairs), with empty traces left out and under autograd; all-empty lasers on the
+    general path give zeros of the filter's dtype."""
+    dt, wl = 0.02, 0.12
+
+    def filt(rows):
+        return morlet_filter(rows, dt, wl, 4.0, dim=-1)
+
+    grid = wall_grid(0.6, 3)
+    laser = torch.tensor([[[0.2, -0.1, 0.0]]], dtype=torch.float64)
+    kind = case.split("_")[0] if case != "single_laser" else "single_laser"
+    lasers = {"confocal": None, "single_laser": laser, "exhaustive": grid}[kind]
+    if case == "exhaustive_unfolded":
+        lasers = grid.flip(0, 1)
+    if case == "exhaustive_generic":
+        lasers = grid + torch.tensor([0.01, 0.0, 0.0], dtype=torch.float64)
+    scan = Scan(kind, grid, dt, 0.1, 90, lasers)
+    n_xy = 5 if case.endswith("generic") else 6  # 5: not commensurate with the grid
+    vox = VoxelGrid(pixel_centres(0.6, n_xy), pixel_centres(0.6, n_xy),
+                    torch.linspace(0.25, 0.6, 4, dtype=torch.float64))
+    g = torch.Generator().manual_seed(11)
+    tau = torch.rand(2, *scan.transient_shape, generator=g, dtype=torch.float64)
+    tau[..., 1, 2] = 0  # an empty sensor (a pair of every laser)
+    if kind == "exhaustive":
+        tau[:, :, 0, 1] = 0  # a laser without counts
+    bp = BackProjection(scan, vox, weighting=weighting, wall_cosines=cosines)
+    assert bp._plan(torch.device("cpu")).lattice == (not case.endswith("generic"))
+    ref = bp(morlet_filter(tau, dt, wl, 4.0, dim=1))
+    out = bp(tau, trace_filter=filt)
+    assert out.dtype == torch.complex128
+    torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-12)
+    leaf = tau.clone().requires_grad_()
+    grad_out = bp(leaf, trace_filter=filt)
+    torch.testing.assert_close(grad_out.detach(), ref, rtol=1e-12, atol=1e-12)
+    grad_out.abs().sum().backward()
+    assert leaf.grad is not None and bool(leaf.grad.abs().sum() > 0)
+    if case == "exhaustive_generic":
+        zero = bp(torch.zeros_like(tau), trace_filter=filt)
+        assert zero.dtype == torch.complex128 and not bool(zero.abs().any())
+
+
 def test_exhaustive_bp_gradcheck_float64_with_folded_pairs():
     """The folded pairs' path under autograd (fresh tensors instead of its buffers)."""
     grid = wall_grid(0.6, 2)
@@ -696,6 +744,20 @@ def test_volume_filters_peak_on_a_surface_and_morlet_keeps_its_band():
     # the 0.1 m wave at unit gain on its positive frequency (half a real cosine's amplitude),
     # the 0.02 m one gone
     assert (mid - 0.5).abs().max() < 0.02
+
+
+def test_fast_len_is_the_next_length_without_a_prime_factor_above_5():
+    from baselines.filters import fast_len
+
+    def smooth(m):
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        return m == 1
+
+    for n in range(1, 400):
+        m = fast_len(n)
+        assert m >= n and smooth(m) and not any(smooth(k) for k in range(n, m)), n
 
 
 def test_volume_maps_depth_albedo_mask():
