@@ -40,6 +40,11 @@ rendered as the default scene is (:func:`plane_capture`) at four depths (40 plan
 apart around each; y-tal's bp, fbp and, on exhaustive captures, pf_dev beside them with
 ``--ytal-python``): the 32-plane error columns above lie between planes 2.8 cm apart, where
 a bias of a few mm picks the plane.
+``--mitsuba-table`` adds every method's depth RMSE on four check-set scenes
+(:data:`MITSUBA_SCENES`, ``data_gen/checkset/scenes.yaml``) rendered by Mitsuba
+(:func:`data_gen.render.render`) at each case's geometry and noised as the default scene is,
+y-tal's beside them with ``--ytal-python`` (Mitsuba and libLLVM 19 needed:
+``scripts/setup.sh``).
 With ``--ytal-python`` (an interpreter with y-tal 0.20 and
 pyfftw) y-tal runs on the same captures and the table gives our speed-up over y-tal's
 nearest method (its ``pf`` is RSD, on exhaustive captures its ``pf_dev`` with the virtual
