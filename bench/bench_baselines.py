@@ -40,7 +40,11 @@ rendered as the default scene is (:func:`plane_capture`) at four depths (40 plan
 apart around each; y-tal's bp, fbp and, on exhaustive captures, pf_dev beside them with
 ``--ytal-python``): the 32-plane error columns above lie between planes 2.8 cm apart, where
 a bias of a few mm picks the plane.
-``--mitsuba-table`` adds every method's depth RMSE on four check-set scenes
+``--ytal-recentred`` also runs y-tal's phasor methods (its fbp, pf, pf_dev) with the offset
+its wavelet adds (measured by the driver: an impulse comes out half a bin early) taken out of
+the capture's time axis, a "re-centred" column and rows beside its own: their errors without
+that shift (y-tal 0.20's pf_dev refuses a capture whose ``t_start`` is not 0, an error in its
+row). ``--mitsuba-table`` adds every method's depth RMSE on four check-set scenes
 (:data:`MITSUBA_SCENES`, ``data_gen/checkset/scenes.yaml``) rendered by Mitsuba
 (:func:`data_gen.render.render`) at each case's geometry and noised as the default scene is,
 y-tal's beside them with ``--ytal-python`` (Mitsuba and libLLVM 19 needed:
@@ -336,7 +340,16 @@ def run_child(spec: dict) -> dict:
 
 # ---------------------------------------------------------------------------- y-tal
 def run_ytal(py: str, npz: str, case: dict, methods, repeats: int,
-             z_range: tuple[float, float] = Z_RANGE, bias: bool = False) -> dict:
+             z_range: tuple[float, float] = Z_RANGE, bias: bool = False,
+             recentre: bool = False) -> dict:
+    """y-tal's ``methods`` on a capture (``bench/ytal_driver.py`` under ``py``): ``{method:
+    {"times", "rmse_mm", "psnr", ["bias_mm"], ["error"]}}``; with ``recentre`` only its phasor
+    methods, their wavelet's offset taken out of the capture's time axis (the driver's
+    ``--recentre``), each entry with ``"offset_bins"``."""
+    if recentre:
+        methods = [m for m in methods if m in ("fbp", "pf", "pf_dev")]
+        if not methods:
+            return {}
     z = dict(np.load(npz))
     spacing = float(z["grid"][0, 1, 0] - z["grid"][0, 0, 0])
     with tempfile.TemporaryDirectory() as tmp:
@@ -347,12 +360,17 @@ def run_ytal(py: str, npz: str, case: dict, methods, repeats: int,
                  planes=case["planes"], wavelength=2 * spacing, cycles=4.0)
         vols = os.path.join(tmp, "ytal_volumes.npz")
         cmd = [py, str(HERE / "ytal_driver.py"), path, "--methods", *methods,
-               "--repeats", str(repeats), "--volumes", vols]
+               "--repeats", str(repeats), "--volumes", vols, *(["--recentre"] if recentre
+                                                                else [])]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
         if proc.returncode != 0:
             msg = proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed"
             return {m: {"error": msg} for m in methods}
         out = json.loads(proc.stdout.strip().splitlines()[-1])
+        offset = out.pop("wavelet_offset_bins", None)
+        if offset is not None:
+            for entry in out.values():
+                entry["offset_bins"] = offset
         if os.path.exists(vols):  # y-tal's errors, measured as ours are
             import torch
 
@@ -384,6 +402,10 @@ def main() -> int:
     ap.add_argument("--ytal-python", default=os.environ.get("NLOSNET_YTAL_PYTHON"),
                     help="interpreter with y-tal installed (env NLOSNET_YTAL_PYTHON)")
     ap.add_argument("--ytal-repeats", type=int, default=2)
+    ap.add_argument("--ytal-recentred", action="store_true",
+                    help="also y-tal's phasor methods with its wavelet's offset taken out of "
+                    "the capture's time axis (bench/ytal_driver.py --recentre): their errors "
+                    "without the half-bin shift the offset adds")
     ap.add_argument("--no-skip-table", action="store_true")
     ap.add_argument("--bias-table", action="store_true",
                     help="also the depth bias on planes (forward model) of the cases given, "
@@ -406,7 +428,7 @@ def main() -> int:
 
     print(f"# bench_baselines: torch {torch.__version__}, {args.threads} threads, "
           f"{args.repeats} repeats, {os.cpu_count()} CPUs", flush=True)
-    rows, ytal, results = [], {}, {"rows": [], "ytal": {}, "skip": []}
+    rows, ytal, ytal_re, results = [], {}, {}, {"rows": [], "ytal": {}, "skip": []}
     with tempfile.TemporaryDirectory() as tmp:
         npz = {}
         for key in args.cases:
@@ -429,6 +451,9 @@ def main() -> int:
             if args.ytal_python and key in YTAL_WANT:
                 ytal[key] = run_ytal(args.ytal_python, npz[key], case, YTAL_WANT[key],
                                      1 if key == "conf64" else args.ytal_repeats)
+                if args.ytal_recentred:
+                    ytal_re[key] = run_ytal(args.ytal_python, npz[key], case, YTAL_WANT[key],
+                                            1, recentre=True)
         skip_rows = []
         if not args.no_skip_table:
             path = os.path.join(tmp, "skip.npz")
@@ -477,11 +502,12 @@ def main() -> int:
                                            threads=args.threads, planes=BIAS_PLANES,
                                            z_range=zr, bias=True))
                         per.setdefault(method, []).append(r.get("bias_mm", math.nan))
-                    if args.ytal_python:
+                    for re in ((False, True) if args.ytal_recentred else (False,)) \
+                            if args.ytal_python else ():
                         yt = run_ytal(args.ytal_python, path, case, ytal_bias[case["kind"]], 1,
-                                      z_range=zr, bias=True)
+                                      z_range=zr, bias=True, recentre=re)
                         for m, entry in yt.items():
-                            per.setdefault(f"y-tal {m}", []).append(
+                            per.setdefault(f"y-tal {m}{' re-centred' if re else ''}", []).append(
                                 entry.get("bias_mm", math.nan))
                     print(f"  bias {case['label']} at {depth} m", file=sys.stderr, flush=True)
                 bias_rows += [(key, m, v) for m, v in per.items()]
@@ -497,10 +523,12 @@ def main() -> int:
                         r = run_child(dict(npz=path, method=method, repeats=1,
                                            threads=args.threads, planes=case["planes"]))
                         per.setdefault(method, []).append(r.get("rmse_mm", math.nan))
-                    if args.ytal_python:
-                        yt = run_ytal(args.ytal_python, path, case, YTAL_WANT[key], 1)
+                    for re in ((False, True) if args.ytal_recentred else (False,)) \
+                            if args.ytal_python else ():
+                        yt = run_ytal(args.ytal_python, path, case, YTAL_WANT[key], 1,
+                                      recentre=re)
                         for m, entry in yt.items():
-                            per.setdefault(f"y-tal {m}", []).append(
+                            per.setdefault(f"y-tal {m}{' re-centred' if re else ''}", []).append(
                                 entry.get("rmse_mm", math.nan))
                     print(f"  mitsuba {case['label']} {name}", file=sys.stderr, flush=True)
                 mitsuba_rows += [(key, m, v) for m, v in per.items()]
@@ -530,8 +558,8 @@ def main() -> int:
         print("## Against y-tal 0.20 on the same captures (total time, s)")
         print(f"| {'capture':24s} | {'method':6s} | {'ours':>7s} | {'y-tal':14s} | "
               f"{'y-tal s':>8s} | {'speed-up':>8s} | {'needed':>6s} | {'RMSE mm':>7s} | "
-              f"{'y-tal RMSE':>10s} |")
-        print("|" + "|".join("-" * (w + 2) for w in (24, 6, 7, 14, 8, 8, 6, 7, 10)) + "|")
+              f"{'y-tal RMSE':>10s} | {'re-centred':>10s} |")
+        print("|" + "|".join("-" * (w + 2) for w in (24, 6, 7, 14, 8, 8, 6, 7, 10, 10)) + "|")
         for key, yt in ytal.items():
             for k2, method, variant, r in rows:
                 if k2 != key or variant or "error" in r:
@@ -545,12 +573,15 @@ def main() -> int:
                 if entry.get("times"):
                     ys = statistics.median(entry["times"])
                     up = ys / r["total"]
+                    re_rmse = ytal_re.get(key, {}).get(ym, {}).get("rmse_mm")
                     print(f"| {CASES[key]['label']:24s} | {method:6s} | {r['total']:7.3f} | "
                           f"{ym:14s} | {ys:8.2f} | {up:7.0f}x | {need:5d}x | "
-                          f"{fmt(r['rmse_mm'], '7.1f')} | {fmt(entry.get('rmse_mm'), '10.1f')} |")
+                          f"{fmt(r['rmse_mm'], '7.1f')} | {fmt(entry.get('rmse_mm'), '10.1f')} | "
+                          f"{fmt(re_rmse, '10.1f')} |")
                     results["ytal"].setdefault(key, {})[method] = dict(
                         ytal_method=ym, ytal_s=ys, ours_s=r["total"], speedup=up,
-                        ytal_rmse_mm=entry.get("rmse_mm"), ytal_psnr=entry.get("psnr"))
+                        ytal_rmse_mm=entry.get("rmse_mm"), ytal_psnr=entry.get("psnr"),
+                        ytal_recentred_rmse_mm=re_rmse)
                 else:
                     print(f"| {CASES[key]['label']:24s} | {method:6s} | {r['total']:7.3f} | "
                           f"{ym:14s} | error: {entry.get('error', '')[:60]}")

@@ -7,7 +7,15 @@ it as a y-tal HDF5 file, and prints one JSON object: ``{method: {"times": [...],
 msg}}`` with wall times of ``solve`` (setup included) per repeat.
 
 Usage: ``PY bench/ytal_driver.py CAPTURE.npz --methods bp fbp pf pf_dev fk --repeats 2
-[--volumes OUT.npz]`` (each method's ``|volume|`` on the given depths, for its errors)
+[--volumes OUT.npz] [--recentre]`` (each method's ``|volume|`` on the given depths, for its
+errors).
+
+``--recentre``: y-tal's phasor filter (``tal.reconstruct.filter_H``, used by its fbp, pf and
+pf_dev) does not centre its wavelet on the bin it filters; the driver measures where an
+impulse at the middle bin comes out (the envelope's peak, to a fraction of a bin by a
+parabola through its three highest samples), prints it as ``"wavelet_offset_bins"``, and
+runs the phasor methods with the capture's ``t_start`` moved by that offset the other way,
+so that their images are not shifted by it (bp and fk have no such filter and are not run).
 """
 
 from __future__ import annotations
@@ -59,6 +67,26 @@ def write_ytal_file(path: str, z: dict) -> None:
         f["laser_grid_format"] = 2
 
 
+PHASOR = ("fbp", "pf", "pf_dev")  # the methods that filter with y-tal's wavelet
+
+
+def wavelet_offset(n_bins: int, delta_t: float, wavelength: float, sigma: float) -> float:
+    """Where y-tal's phasor filter puts the envelope's peak of an impulse at bin
+    ``n_bins // 2`` (bins; negative is earlier)."""
+    import tal
+    from tal.enums import HFormat
+
+    H = np.zeros((n_bins, 1, 1), np.float32)
+    H[n_bins // 2] = 1.0
+    y = tal.reconstruct.filter_H(H, filter_name="pf", data_format=HFormat.T_Sx_Sy,
+                                 wl_mean=wavelength, wl_sigma=sigma, delta_t=delta_t,
+                                 border="zero", progress=False)
+    a = np.abs(np.asarray(y)[:, 0, 0])
+    k = int(a.argmax())
+    p0, p1, p2 = a[k - 1], a[k], a[k + 1]
+    return k + 0.5 * (p0 - p2) / (p0 - 2 * p1 + p2) - n_bins // 2
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("capture")
@@ -66,6 +94,9 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--volumes", help="also write each method's last volume, as |volume| "
                     "(Z, H, W) in our wall frame, and the depths, to this .npz")
+    ap.add_argument("--recentre", action="store_true",
+                    help="run the phasor methods with t_start moved by the offset y-tal's "
+                    "wavelet adds (module docstring)")
     args = ap.parse_args()
     import tal
     from tal.enums import CameraSystem
@@ -84,6 +115,12 @@ def main() -> int:
     depths = zmin + (np.arange(planes) + 0.5) * (zmax - zmin) / planes
     volume = tal.reconstruct.get_volume_project_rw(data, depths)
     wl, cycles = float(z["wavelength"]), float(z["cycles"])
+    out, volumes = {}, {"z": depths}
+    if args.recentre:
+        offset = wavelet_offset(data.H.shape[0], float(data.delta_t), wl, wl * cycles / 6)
+        data.t_start = float(data.t_start) - offset * float(data.delta_t)
+        args.methods = [m for m in args.methods if m in PHASOR]
+        out["wavelet_offset_bins"] = offset
 
     def run(method):
         if method == "bp":
@@ -113,7 +150,6 @@ def main() -> int:
             return tal.reconstruct.fk.solve(data)
         raise ValueError(method)
 
-    out, volumes = {}, {"z": depths}
     for method in args.methods:
         times, err = [], None
         for _ in range(args.repeats):
