@@ -498,7 +498,7 @@ def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_e
 
 def backproject(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *, weighting: str = "none",
                 wall_cosines: bool = False, chunk_elements: int = 1 << 20,
-                skip_empty: bool = True) -> torch.Tensor:
+                skip_empty: bool = True, trace_filter=None) -> torch.Tensor:
     """Back-project a transient onto a voxel grid (Velten et al. 2012).
 
     Parameters
@@ -518,6 +518,10 @@ def backproject(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *, weighting: 
         Bound on the ``pairs x voxels`` terms held at once.
     skip_empty : bool
         Skip scan points whose traces are zero in every batch item (no effect on the result).
+    trace_filter : callable, optional
+        A linear map of ``(n, T)`` traces along time (``(n, T)`` out, real or complex)
+        applied to every trace before back-projecting, where the traces are laid out
+        time-last (:class:`BackProjection`); e.g. the phasor field's wavelet.
 
     Returns
     -------
@@ -525,7 +529,8 @@ def backproject(tau: torch.Tensor, scan: Scan, voxels: VoxelGrid, *, weighting: 
         ``(B, Z, Y, X)`` volume in ``tau``'s dtype.
     """
     plan = _Plan(scan, voxels, weighting, wall_cosines, tau.device)
-    return _run(tau, plan, chunk_elements, skip_empty and not tau.requires_grad)
+    return _run(tau, plan, chunk_elements, skip_empty and not tau.requires_grad,
+                trace_filter=trace_filter)
 
 
 class BackProjection(nn.Module):

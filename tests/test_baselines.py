@@ -495,6 +495,9 @@ def test_bp_with_a_trace_filter_is_bp_of_the_filtered_traces(case, weighting, co
     out = bp(tau, trace_filter=filt)
     assert out.dtype == torch.complex128
     torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(backproject(tau, scan, vox, weighting=weighting,
+                                           wall_cosines=cosines, trace_filter=filt), ref,
+                               rtol=1e-12, atol=1e-12)
     leaf = tau.clone().requires_grad_()
     grad_out = bp(leaf, trace_filter=filt)
     torch.testing.assert_close(grad_out.detach(), ref, rtol=1e-12, atol=1e-12)
