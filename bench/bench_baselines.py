@@ -569,13 +569,16 @@ def main() -> int:
                 entry = yt.get(ym) if ym else None
                 if entry is None:
                     continue
-                need = 20 if method in ("bp", "fbp", "pf") else 5
+                # the aims: the BP family 20x on confocal and exhaustive captures, the FFT
+                # methods 5x; none is set for single-laser back-projection
+                need = ("-" if CASES[key]["kind"] == "single_laser" else "20x") \
+                    if method in ("bp", "fbp", "pf") else "5x"
                 if entry.get("times"):
                     ys = statistics.median(entry["times"])
                     up = ys / r["total"]
                     re_rmse = ytal_re.get(key, {}).get(ym, {}).get("rmse_mm")
                     print(f"| {CASES[key]['label']:24s} | {method:6s} | {r['total']:7.3f} | "
-                          f"{ym:14s} | {ys:8.2f} | {up:7.0f}x | {need:5d}x | "
+                          f"{ym:14s} | {ys:8.2f} | {up:7.0f}x | {need:>6s} | "
                           f"{fmt(r['rmse_mm'], '7.1f')} | {fmt(entry.get('rmse_mm'), '10.1f')} | "
                           f"{fmt(re_rmse, '10.1f')} |")
                     results["ytal"].setdefault(key, {})[method] = dict(
