@@ -155,23 +155,21 @@ def live_traces(tau: torch.Tensor, skip: bool) -> torch.Tensor:
 
 
 def _time_last(x: torch.Tensor, plan: _Plan, lead: int, trail: int, trace_filter,
-               skip: bool) -> torch.Tensor:
+               live: torch.Tensor) -> torch.Tensor:
     """``(..., T) -> (..., lead + T' + trail)``: traces (time last, any strides) in the plan's
     bin window, ``lead`` and ``trail`` zero bins around it, in one copy. ``trace_filter`` (a
     map of ``(n, T)`` traces along time, e.g. the phasor field's wavelet) is applied to the
-    whole traces first; with ``skip`` the traces without counts are left out of it and stay
-    zero."""
+    whole traces first, only to those ``live`` marks (a bool mask that broadcasts to the
+    traces' dimensions, :func:`live_traces`'): the others stay zero."""
     shape, n_out = x.shape[:-1], lead + plan.n_win + trail
-    live = None
     if trace_filter is not None:
         rows = x.reshape(-1, x.shape[-1])
-        if skip:
-            live = torch.nonzero((rows != 0).any(-1)).flatten()
-            if live.numel() == rows.shape[0]:
-                live = None
+        live = torch.nonzero(live.expand(shape).reshape(-1)).flatten()
+        if live.numel() == rows.shape[0]:
+            live = None
         src = trace_filter(rows if live is None else rows[live])[:, plan.k0:plan.k1]
     else:
-        src = x[..., plan.k0:plan.k1]
+        live, src = None, x[..., plan.k0:plan.k1]
     if plan.bin_weight is not None:
         src = src * plan.bin_weight.to(device=x.device, dtype=src.real.dtype)
     if live is not None:  # the traces without counts: zero
@@ -188,12 +186,11 @@ def _time_last(x: torch.Tensor, plan: _Plan, lead: int, trail: int, trace_filter
     return out
 
 
-def _window(tau: torch.Tensor, plan: _Plan, trace_filter=None,
-            skip: bool = False) -> torch.Tensor:
+def _window(tau: torch.Tensor, plan: _Plan, trace_filter, live: torch.Tensor) -> torch.Tensor:
     """``(B, P, T' + 1)`` traces in the plan's bin window with a trailing zero bin
-    (:func:`_time_last`)."""
+    (:func:`_time_last`; ``live`` ``(P,)``, :func:`live_traces`)."""
     b, t = tau.shape[:2]
-    return _time_last(tau.reshape(b, t, -1).transpose(1, 2), plan, 0, 1, trace_filter, skip)
+    return _time_last(tau.reshape(b, t, -1).transpose(1, 2), plan, 0, 1, trace_filter, live)
 
 
 def _add_gathered(out: torch.Tensor, src: torch.Tensor, k: torch.Tensor,
@@ -232,15 +229,15 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
                 chunk_elements: int, skip: bool, trace_filter=None) -> torch.Tensor:
     """Lattice back-projection of one ``(B, T, H, W)`` block (one laser, or confocal)."""
     if laser is not None:  # a laser's block: the pairs' kernel, every sensor
-        out = _bp_pairs(_pair_traces(tau[:, :, None, None], plan, trace_filter, skip), plan,
-                        laser[None], None, chunk_elements, skip)
-        return out.reshape(tau.shape[0], *plan.shape)
+        return _bp_exhaustive(tau[:, :, None, None], plan, laser[None], chunk_elements, skip,
+                              trace_filter=trace_filter)
     b = tau.shape[0]
     h, w = plan.scan.grid_shape
     n_vox = math.prod(plan.shape)
     tau_f = tau.flip(-1, -2)  # flipped sensor order matches the positive-stride table views
-    data = _window(tau_f, plan, trace_filter, skip)
-    live = torch.nonzero(live_traces(tau_f, skip)).flatten()
+    is_live = live_traces(tau_f, skip)
+    data = _window(tau_f, plan, trace_filter, is_live)
+    live = torch.nonzero(is_live).flatten()
     out = torch.zeros(b, n_vox, dtype=data.dtype, device=tau.device)
     if live.numel() == 0:
         return out.reshape(b, *plan.shape)
@@ -248,8 +245,6 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     wview = plan.view(plan.w_table) if plan.w_table is not None else None
     step = max(1, chunk_elements // max(1, n_vox * b))  # sensors per step
     rows = max(1, step // w)  # whole rows per step (one row at least)
-    is_live = torch.zeros(h * w, dtype=torch.bool, device=tau.device)
-    is_live[live] = True
     is_live = is_live.reshape(h, w)
     grid_data = data.reshape(b, h, w, -1)
     for r0 in range(0, h, rows):
@@ -281,14 +276,14 @@ def _bp_lattice(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
 PAIR_CHUNK = 1 << 18  # terms per step of the pairs' kernel: its buffers stay in cache
 
 
-def _pair_traces(tau: torch.Tensor, plan: _Plan, trace_filter=None,
-                 skip: bool = False) -> torch.Tensor:
+def _pair_traces(tau: torch.Tensor, plan: _Plan, trace_filter, live: torch.Tensor
+                 ) -> torch.Tensor:
     """``(B, T, Lh, Lw, H, W) -> (L, B, S, T' + 2)``: each laser's traces in the plan's bin
     window, a zero bin at each end (where paths outside the window land); one copy
-    (:func:`_time_last`)."""
+    (:func:`_time_last`; ``live`` ``(L, S)``)."""
     b, t, lh, lw, h, w = tau.shape
     rows = tau.reshape(b, t, lh * lw, h * w).permute(2, 0, 3, 1)  # (L, B, S, T)
-    return _time_last(rows, plan, 1, 1, trace_filter, skip)
+    return _time_last(rows, plan, 1, 1, trace_filter, live[:, None])
 
 
 LEGS_CACHED = 1 << 25  # sensor x voxel terms up to which a plan keeps the sensors' legs
@@ -331,9 +326,10 @@ def _sensor_legs_of(plan: _Plan, rows: torch.Tensor, dtype):
 
 
 def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
-              upper: bool | None, chunk_elements: int, skip: bool) -> torch.Tensor:
+              upper: bool | None, chunk_elements: int, live: torch.Tensor) -> torch.Tensor:
     """Back-projection over laser-sensor pairs on the lattice: ``traces`` ``(L, B, S, T' +
-    2)`` (:func:`_pair_traces`) of the lasers at ``lasers`` ``(L, 3)`` -> ``(B, V)``.
+    2)`` (:func:`_pair_traces`) of the lasers at ``lasers`` ``(L, 3)`` -> ``(B, V)``; only
+    the pairs ``live`` ``(L, S)`` marks (:func:`live_traces`) are back-projected.
 
     Each laser's leg to every voxel is computed once, each sensor's comes from the plan's
     lattice table, and a term's bin is ``floor((r_l + r_s - t0) / dt)`` (the bin that
@@ -354,8 +350,6 @@ def _bp_pairs(traces: torch.Tensor, plan: _Plan, lasers: torch.Tensor,
         return out
     grad = torch.is_grad_enabled() and traces.requires_grad
     pts = plan.vox.points().reshape(-1, 3).to(dev)
-    live = (traces != 0).any(-1).any(1) if skip else torch.ones(n_l, n_s, dtype=torch.bool,
-                                                               device=dev)
     rows = max(1, min(chunk_elements, PAIR_CHUNK) // max(1, n_vox * b))
     kf = torch.empty(rows, n_vox, dtype=torch.float64, device=dev)
     ki = torch.empty(rows, n_vox, dtype=torch.int64, device=dev)
@@ -410,8 +404,9 @@ def _bp_generic(tau: torch.Tensor, plan: _Plan, laser: torch.Tensor | None,
     b = tau.shape[0]
     scan = plan.scan
     n_vox = math.prod(plan.shape)
-    data = _window(tau, plan, trace_filter, skip)
-    live = torch.nonzero(live_traces(tau, skip)).flatten()
+    is_live = live_traces(tau, skip)
+    data = _window(tau, plan, trace_filter, is_live)
+    live = torch.nonzero(is_live).flatten()
     out = torch.zeros(b, n_vox, dtype=data.dtype, device=tau.device)
     pts = plan.vox.to(device=tau.device).points().reshape(-1, 3)
     s_all = scan.sensor_grid.reshape(-1, 3).to(tau.device)
@@ -483,7 +478,8 @@ def fold_reciprocal(tau: torch.Tensor) -> torch.Tensor:
 
 def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_elements: int,
                    skip: bool, folded: bool = False, trace_filter=None) -> torch.Tensor:
-    """Exhaustive back-projection on the lattice (:func:`_bp_pairs`). Where the lasers lie on
+    """Exhaustive back-projection on the lattice (:func:`_bp_pairs`; a single laser's block is
+    the capture of one laser), the pairs without counts skipped. Where the lasers lie on
     the sensors' own spots, a pair and its reciprocal (laser and sensor swapped) have the same
     path to every voxel and the same weight, so their traces are added
     (:func:`fold_reciprocal`, unless ``folded`` says they are) and each unordered pair is
@@ -491,8 +487,9 @@ def _bp_exhaustive(tau: torch.Tensor, plan: _Plan, lasers: torch.Tensor, chunk_e
     same = reciprocal_grid(plan.scan)
     if same and not folded:
         tau = fold_reciprocal(tau)
-    out = _bp_pairs(_pair_traces(tau, plan, trace_filter, skip), plan, lasers, same or None,
-                    chunk_elements, skip)
+    live = live_traces(tau, skip).reshape(math.prod(tau.shape[2:4]), -1)  # (L, S)
+    out = _bp_pairs(_pair_traces(tau, plan, trace_filter, live), plan, lasers, same or None,
+                    chunk_elements, live)
     return out.reshape(tau.shape[0], *plan.shape)
 
 
