@@ -416,8 +416,13 @@ def main() -> int:
                     "--ytal-python")
     ap.add_argument("--quick", action="store_true", help="2 repeats, 32x32 cases only")
     ap.add_argument("--json", help="also write all numbers to this JSON file")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace an existing --json file (refused otherwise)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.json and Path(args.json).exists() and not args.overwrite:
+        ap.error(f"--json {args.json}: the file exists; refusing to replace it: pass "
+                 "--overwrite, or choose another --json")
     if args.child:
         print(json.dumps(child(json.loads(args.child))))
         return 0
@@ -636,7 +641,10 @@ def main() -> int:
             results.setdefault("mitsuba", []).append(dict(case=key, method=method,
                                                           rmse_mm=vals, mean_mm=mean))
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=1))
+        from nlosnet.io.atomic import atomic_path
+
+        with atomic_path(args.json) as tmp:  # a reader never sees half a file
+            tmp.write_text(json.dumps(results, indent=1))
     return 0
 
 

@@ -129,10 +129,15 @@ def main() -> int:
                     metavar="LEVEL", help=f"noise levels (default all: {', '.join(LEVELS)})")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="write the table as JSON")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace an existing --json file (refused otherwise)")
     ap.add_argument("--cache", help="a folder keeping each classical method's results per "
                     "noise level, keyed by the test data, samples, seed, level, method and "
                     "the baselines' source: a rerun with other models reuses them")
     args = ap.parse_args()
+    if args.json and Path(args.json).exists() and not args.overwrite:
+        ap.error(f"--json {args.json}: the file exists; refusing to replace it: pass "
+                 "--overwrite, or choose another --json")
     import h5py
     import torch
 
@@ -261,7 +266,10 @@ def main() -> int:
                                          "bias_mm": 1000 * b}
                                   for name, q, b in zip(scenes, a.per_sample, a.bias,
                                                         strict=True)}
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        from nlosnet.io.atomic import atomic_path
+
+        with atomic_path(args.json) as tmp:  # a reader never sees half a file
+            tmp.write_text(json.dumps(rows, indent=1))
     return 0
 
 
